@@ -1,0 +1,44 @@
+"""Shared CLI plumbing: one-line errors with a non-zero exit, and the progress bar."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Callable, Iterator
+
+import click
+
+
+@contextlib.contextmanager
+def fail_on_error() -> Iterator[None]:
+    """Turn the library's errors into one line on stderr and exit code 1 (2 is click's usage error)."""
+    from google.protobuf.message import DecodeError
+
+    try:
+        yield
+    except (ValueError, OSError, RuntimeError, DecodeError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        click.echo("interrupted; nothing was written", err=True)
+        sys.exit(130)
+
+
+@contextlib.contextmanager
+def progress_bar(total_bytes: int, *, disable: bool = False) -> Iterator[Callable[[int, int], None]]:
+    """A tqdm bar over input bytes that also shows scenarios and scenarios/s. Yields update(bytes, scenarios)."""
+    from tqdm import tqdm
+
+    with tqdm(total=total_bytes, unit="B", unit_scale=True, unit_divisor=1024, disable=disable,
+              file=sys.stderr, dynamic_ncols=True, desc="converting") as bar:
+        state = {"scenarios": 0}
+
+        def update(bytes_done: int, scenarios: int) -> None:
+            bar.update(max(0, bytes_done - bar.n))
+            if scenarios != state["scenarios"]:
+                state["scenarios"] = scenarios
+                elapsed = bar.format_dict.get("elapsed") or 0.0
+                rate = scenarios / elapsed if elapsed > 0 else 0.0
+                bar.set_postfix_str(f"{scenarios} scenarios, {rate:.0f}/s", refresh=False)
+
+        yield update

@@ -1,0 +1,203 @@
+"""TFRecord framing: a streaming reader that verifies both CRCs, and an atomic writer.
+
+Format (WOMD spec §12): records concatenated with no file header; each record is
+``uint64 length | uint32 masked_crc32c(length bytes) | payload | uint32 masked_crc32c(payload)``,
+little-endian. Nothing here knows what the payload is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import google_crc32c
+
+_HEADER = struct.Struct("<QI")
+_FOOTER = struct.Struct("<I")
+_MASK_DELTA = 0xA282EAD8
+_CHUNK = 1 << 20
+# A length above this is treated as corruption rather than an attempt to allocate it (WOMD records are ~1 MB).
+MAX_RECORD_BYTES = 1 << 31
+
+
+class TFRecordError(ValueError):
+    """A TFRecord file is corrupt or truncated; the message names the file and byte offset."""
+
+
+def crc32c(data: bytes | bytearray | memoryview) -> int:
+    return google_crc32c.value(bytes(data))
+
+
+def masked_crc32c(data: bytes | bytearray | memoryview) -> int:
+    """CRC-32C (Castagnoli) of `data`, masked as TFRecord does."""
+    c = crc32c(data)
+    return ((((c >> 15) | (c << 17)) & 0xFFFFFFFF) + _MASK_DELTA) & 0xFFFFFFFF
+
+
+@dataclass(frozen=True)
+class Record:
+    index: int  # position of the record among the records read from this file
+    offset: int  # byte offset of the record's header in the file
+    payload: bytes
+
+
+@dataclass
+class ReadStats:
+    records: int = 0
+    skipped: int = 0  # corrupt records skipped (only with skip_corrupt)
+    bytes_read: int = 0
+    sha256: str = ""  # of the whole file, filled when the file has been read to its end
+
+
+class _HashingStream:
+    """Reads a binary file forward only, hashing every byte once, with a small look-ahead buffer."""
+
+    def __init__(self, f: BinaryIO) -> None:
+        self._f = f
+        self._buf = bytearray()
+        self._pos = 0  # file offset of self._buf[0]
+        self._hash = hashlib.sha256()
+        self._eof = False
+
+    @property
+    def offset(self) -> int:
+        return self._pos
+
+    def _fill(self, n: int) -> None:
+        while len(self._buf) < n and not self._eof:
+            chunk = self._f.read(max(_CHUNK, n - len(self._buf)))
+            if not chunk:
+                self._eof = True
+                break
+            self._hash.update(chunk)
+            self._buf += chunk
+
+    def peek(self, n: int) -> bytes:
+        self._fill(n)
+        return bytes(self._buf[:n])
+
+    def take(self, n: int) -> bytes:
+        self._fill(n)
+        out = bytes(self._buf[:n])
+        del self._buf[:n]
+        self._pos += len(out)
+        return out
+
+    def advance(self, n: int) -> None:
+        self._fill(n)
+        n = min(n, len(self._buf))
+        del self._buf[:n]
+        self._pos += n
+
+    def at_end(self) -> bool:
+        self._fill(1)
+        return not self._buf
+
+    def hexdigest(self) -> str:
+        while not self._eof:
+            self._fill(len(self._buf) + _CHUNK)
+        return self._hash.hexdigest()
+
+
+def read_tfrecord(
+    path: str | os.PathLike[str],
+    *,
+    skip_corrupt: bool = False,
+    stats: ReadStats | None = None,
+) -> Iterator[Record]:
+    """Yield the records of a TFRecord file one at a time (constant memory: one record buffered).
+
+    A bad CRC or a truncated record raises `TFRecordError` naming the file and the byte offset. With
+    `skip_corrupt`, a record whose payload CRC fails is skipped; after a bad length CRC the reader scans
+    forward to the next position whose header checks out; a truncated tail ends the file. Skips are
+    counted in `stats.skipped`.
+    """
+    path = Path(path)
+    stats = stats if stats is not None else ReadStats()
+    with open(path, "rb") as f:
+        s = _HashingStream(f)
+        index = 0
+        while not s.at_end():
+            offset = s.offset
+            header = s.peek(_HEADER.size)
+            if len(header) < _HEADER.size:
+                if skip_corrupt:
+                    stats.skipped += 1
+                    s.advance(len(header))
+                    break
+                raise TFRecordError(f"{path}: truncated record header at byte {offset}")
+            length, length_crc = _HEADER.unpack(header)
+            if masked_crc32c(header[:8]) != length_crc or length > MAX_RECORD_BYTES:
+                if not skip_corrupt:
+                    raise TFRecordError(f"{path}: bad length CRC in record header at byte {offset}")
+                stats.skipped += 1
+                _resync(s)
+                continue
+            s.advance(_HEADER.size)
+            payload = s.take(length)
+            footer = s.take(_FOOTER.size)
+            if len(payload) < length or len(footer) < _FOOTER.size:
+                if skip_corrupt:
+                    stats.skipped += 1
+                    break
+                raise TFRecordError(
+                    f"{path}: truncated record at byte {offset} (header says {length} payload bytes, "
+                    f"file ends at byte {s.offset})"
+                )
+            if masked_crc32c(payload) != _FOOTER.unpack(footer)[0]:
+                if skip_corrupt:
+                    stats.skipped += 1
+                    continue
+                raise TFRecordError(f"{path}: bad payload CRC in record at byte {offset}")
+            stats.records += 1
+            stats.bytes_read = s.offset
+            yield Record(index=index, offset=offset, payload=payload)
+            index += 1
+        stats.bytes_read = s.offset
+        stats.sha256 = s.hexdigest()
+
+
+def _resync(s: _HashingStream) -> None:
+    """Advance byte by byte until a 12-byte window is a valid record header, or to the end of the file."""
+    s.advance(1)
+    while True:
+        window = s.peek(_CHUNK + _HEADER.size)
+        if len(window) < _HEADER.size:
+            s.advance(len(window))
+            return
+        for i in range(len(window) - _HEADER.size + 1):
+            length, crc = _HEADER.unpack_from(window, i)
+            if length <= MAX_RECORD_BYTES and masked_crc32c(window[i : i + 8]) == crc:
+                s.advance(i)
+                return
+        s.advance(len(window) - _HEADER.size + 1)
+
+
+def encode_record(payload: bytes) -> bytes:
+    """The framed bytes of one record."""
+    length = struct.pack("<Q", len(payload))
+    return length + struct.pack("<I", masked_crc32c(length)) + payload + struct.pack("<I", masked_crc32c(payload))
+
+
+def write_tfrecord(path: str | os.PathLike[str], payloads: Iterable[bytes], *, overwrite: bool = False) -> int:
+    """Write payloads as a TFRecord file, atomically (temporary name, then rename). Returns the record count."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    n = 0
+    try:
+        with open(tmp, "wb") as f:
+            for payload in payloads:
+                f.write(encode_record(payload))
+                n += 1
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return n

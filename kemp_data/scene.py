@@ -1,0 +1,312 @@
+"""The dataset-neutral in-memory scene: what every adapter (WOMD, Argoverse 1, Argoverse 2) produces.
+
+All coordinates are in the dataset's world frame (metres); headings in radians, counter-clockwise from +x.
+Every padded or per-step array travels with a validity mask. Containers validate shapes, dtypes and
+invariants at construction, so a converter's output is checked before anything is vectorized or written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+
+class SceneError(ValueError):
+    """A scene violates an invariant (shape, dtype, range or finiteness); the message names the scenario."""
+
+
+class ObjectType(IntEnum):
+    """Canonical agent type; integer codes equal WOMD's Track.ObjectType."""
+
+    UNSET = 0
+    VEHICLE = 1
+    PEDESTRIAN = 2
+    CYCLIST = 3
+    OTHER = 4
+
+
+class Difficulty(IntEnum):
+    """WOMD RequiredPrediction.DifficultyLevel (other datasets use NONE)."""
+
+    NONE = 0
+    LEVEL_1 = 1
+    LEVEL_2 = 2
+
+
+class MapKind(IntEnum):
+    """What a map feature is."""
+
+    LANE = 1
+    ROAD_LINE = 2
+    ROAD_EDGE = 3
+    STOP_SIGN = 4
+    CROSSWALK = 5
+    SPEED_BUMP = 6
+    DRIVEWAY = 7
+    DRIVABLE_AREA = 8
+
+
+POLYGON_KINDS = frozenset({MapKind.CROSSWALK, MapKind.SPEED_BUMP, MapKind.DRIVEWAY, MapKind.DRIVABLE_AREA})
+
+
+class PolylineType(IntEnum):
+    """Per-feature map type stored in the shards. Stable on-disk codes.
+
+    Codes follow the convention MTR made common for WOMD (lanes 1-3, road lines 6-13, road edges 15-16,
+    stop sign 17, crosswalk 18, speed bump 19), with the values MTR leaves undefined given their own codes.
+    """
+
+    PAD = 0
+    LANE_FREEWAY = 1
+    LANE_SURFACE_STREET = 2
+    LANE_BIKE = 3
+    LANE_UNDEFINED = 4
+    ROAD_LINE_UNKNOWN = 5
+    ROAD_LINE_BROKEN_SINGLE_WHITE = 6
+    ROAD_LINE_SOLID_SINGLE_WHITE = 7
+    ROAD_LINE_SOLID_DOUBLE_WHITE = 8
+    ROAD_LINE_BROKEN_SINGLE_YELLOW = 9
+    ROAD_LINE_BROKEN_DOUBLE_YELLOW = 10
+    ROAD_LINE_SOLID_SINGLE_YELLOW = 11
+    ROAD_LINE_SOLID_DOUBLE_YELLOW = 12
+    ROAD_LINE_PASSING_DOUBLE_YELLOW = 13
+    ROAD_EDGE_UNKNOWN = 14
+    ROAD_EDGE_BOUNDARY = 15
+    ROAD_EDGE_MEDIAN = 16
+    STOP_SIGN = 17
+    CROSSWALK = 18
+    SPEED_BUMP = 19
+    DRIVEWAY = 20
+    DRIVABLE_AREA = 21
+
+
+class SignalState(IntEnum):
+    """Traffic-signal lane state; codes equal WOMD's TrafficSignalLaneState.State."""
+
+    UNKNOWN = 0
+    ARROW_STOP = 1
+    ARROW_CAUTION = 2
+    ARROW_GO = 3
+    STOP = 4
+    CAUTION = 5
+    GO = 6
+    FLASHING_STOP = 7
+    FLASHING_CAUTION = 8
+
+
+def _check(cond: bool, where: str, msg: str) -> None:
+    if not cond:
+        raise SceneError(f"{where}: {msg}")
+
+
+def _check_array(where: str, name: str, a: np.ndarray, dtype: type, shape: tuple[int | None, ...]) -> None:
+    ok = (
+        isinstance(a, np.ndarray)
+        and a.dtype == dtype
+        and a.ndim == len(shape)
+        and all(want is None or got == want for got, want in zip(a.shape, shape))
+    )
+    if not ok:
+        got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
+        raise SceneError(f"{where}: {name} is {got}, expected {np.dtype(dtype)} with shape {shape}")
+
+
+@dataclass(frozen=True, eq=False)
+class Ragged:
+    """A list of variable-length int64 arrays: item i is `values[offsets[i]:offsets[i + 1]]`."""
+
+    offsets: np.ndarray  # (n + 1,) int64, offsets[0] == 0, non-decreasing
+    values: np.ndarray  # (offsets[-1],) int64
+
+    @staticmethod
+    def empty(n: int) -> Ragged:
+        return Ragged(np.zeros(n + 1, np.int64), np.zeros(0, np.int64))
+
+    @staticmethod
+    def from_lists(items: list[list[int]]) -> Ragged:
+        offsets = np.zeros(len(items) + 1, np.int64)
+        offsets[1:] = np.cumsum([len(x) for x in items])
+        values = np.fromiter((v for x in items for v in x), np.int64, count=int(offsets[-1]))
+        return Ragged(offsets, values)
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.values[self.offsets[i] : self.offsets[i + 1]]
+
+    def validate(self, where: str, n: int) -> None:
+        _check_array(where, "ragged offsets", self.offsets, np.int64, (n + 1,))
+        _check_array(where, "ragged values", self.values, np.int64, (None,))
+        _check(self.offsets[0] == 0 and bool(np.all(np.diff(self.offsets) >= 0)), where, "ragged offsets not monotone")
+        _check(int(self.offsets[-1]) == len(self.values), where, "ragged offsets do not match the values")
+
+
+@dataclass(frozen=True, eq=False)
+class Tracks:
+    """A = number of tracks, T = number of steps. World frame."""
+
+    ids: np.ndarray  # (A,) int64, unique
+    object_type: np.ndarray  # (A,) int8, ObjectType
+    position: np.ndarray  # (A, T, 3) float64, box centre x, y, z in m
+    size: np.ndarray  # (A, T, 3) float32, length, width, height in m
+    heading: np.ndarray  # (A, T) float32, rad
+    velocity: np.ndarray  # (A, T, 2) float32, vx, vy in m/s
+    valid: np.ndarray  # (A, T) bool
+
+    @property
+    def num_tracks(self) -> int:
+        return len(self.ids)
+
+    @property
+    def num_steps(self) -> int:
+        return self.valid.shape[1]
+
+    def validate(self, where: str) -> None:
+        a = len(self.ids)
+        _check_array(where, "track ids", self.ids, np.int64, (a,))
+        t = self.valid.shape[1] if self.valid.ndim == 2 else -1
+        _check_array(where, "track valid", self.valid, np.bool_, (a, None))
+        _check_array(where, "object_type", self.object_type, np.int8, (a,))
+        _check_array(where, "position", self.position, np.float64, (a, t, 3))
+        _check_array(where, "size", self.size, np.float32, (a, t, 3))
+        _check_array(where, "heading", self.heading, np.float32, (a, t))
+        _check_array(where, "velocity", self.velocity, np.float32, (a, t, 2))
+        _check(len(np.unique(self.ids)) == a, where, "track ids are not unique")
+        _check(bool(np.all((self.object_type >= 0) & (self.object_type <= 4))), where, "unknown object type code")
+        for name, arr in (("position", self.position), ("heading", self.heading), ("velocity", self.velocity)):
+            bad = ~np.isfinite(arr[self.valid])
+            if bad.any():
+                ti, si = np.argwhere(self.valid)[np.argwhere(bad.reshape(len(bad), -1).any(axis=-1))[0, 0]]
+                raise SceneError(f"{where}: track id {self.ids[ti]} has a non-finite {name} at valid step {si}")
+
+
+@dataclass(frozen=True, eq=False)
+class MapFeatures:
+    """F = number of features, P = total number of points. World frame.
+
+    Feature i's points are `points[point_offsets[i]:point_offsets[i + 1]]`: a polyline for lanes, road
+    lines and edges (in travel direction for lanes), a polygon (implicitly closed) for crosswalks, speed
+    bumps, driveways and drivable areas, one point for a stop sign.
+    """
+
+    ids: np.ndarray  # (F,) int64
+    kind: np.ndarray  # (F,) int8, MapKind
+    polyline_type: np.ndarray  # (F,) int8, PolylineType
+    point_offsets: np.ndarray  # (F + 1,) int64
+    points: np.ndarray  # (P, 3) float64, x, y, z in m
+    speed_limit_mph: np.ndarray  # (F,) float32, NaN where not given (non-lanes)
+    entry_lanes: Ragged  # per feature: lane ids this lane can be entered from (empty for non-lanes)
+    exit_lanes: Ragged  # per feature: lane ids this lane exits to
+    controlled_lanes: Ragged  # per feature: for a stop sign, the lane ids it controls
+
+    @staticmethod
+    def empty() -> MapFeatures:
+        z = np.zeros(0, np.int64)
+        return MapFeatures(
+            ids=z,
+            kind=np.zeros(0, np.int8),
+            polyline_type=np.zeros(0, np.int8),
+            point_offsets=np.zeros(1, np.int64),
+            points=np.zeros((0, 3)),
+            speed_limit_mph=np.zeros(0, np.float32),
+            entry_lanes=Ragged.empty(0),
+            exit_lanes=Ragged.empty(0),
+            controlled_lanes=Ragged.empty(0),
+        )
+
+    @property
+    def num_features(self) -> int:
+        return len(self.ids)
+
+    def feature_points(self, i: int) -> np.ndarray:
+        return self.points[self.point_offsets[i] : self.point_offsets[i + 1]]
+
+    def validate(self, where: str) -> None:
+        f = len(self.ids)
+        _check_array(where, "map ids", self.ids, np.int64, (f,))
+        _check_array(where, "map kind", self.kind, np.int8, (f,))
+        _check_array(where, "map polyline_type", self.polyline_type, np.int8, (f,))
+        _check_array(where, "map point_offsets", self.point_offsets, np.int64, (f + 1,))
+        _check_array(where, "map points", self.points, np.float64, (None, 3))
+        _check_array(where, "speed_limit_mph", self.speed_limit_mph, np.float32, (f,))
+        _check(self.point_offsets[0] == 0 and int(self.point_offsets[-1]) == len(self.points), where,
+               "map point offsets do not match the points")
+        _check(bool(np.all(np.diff(self.point_offsets) >= 0)), where, "map point offsets not monotone")
+        _check(bool(np.all(np.isin(self.kind, [int(k) for k in MapKind]))), where, "unknown map kind code")
+        _check(bool(np.all(np.isin(self.polyline_type, [int(k) for k in PolylineType]))), where,
+               "unknown map polyline type code")
+        if not np.all(np.isfinite(self.points)):
+            i = int(np.searchsorted(self.point_offsets, np.argwhere(~np.isfinite(self.points))[0, 0], "right") - 1)
+            raise SceneError(f"{where}: map feature id {self.ids[i]} has a non-finite point")
+        for name in ("entry_lanes", "exit_lanes", "controlled_lanes"):
+            getattr(self, name).validate(f"{where} ({name})", f)
+
+
+@dataclass(frozen=True, eq=False)
+class TrafficSignals:
+    """Traffic-signal observations as a flat list: S = number of (step, lane) observations."""
+
+    step: np.ndarray  # (S,) int32, time step index
+    lane_id: np.ndarray  # (S,) int64, the controlled lane's map feature id
+    state: np.ndarray  # (S,) int8, SignalState
+    stop_point: np.ndarray  # (S, 3) float64, where objects must stop, world frame
+
+    @staticmethod
+    def empty() -> TrafficSignals:
+        return TrafficSignals(np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros((0, 3)))
+
+    def validate(self, where: str, num_steps: int) -> None:
+        s = len(self.step)
+        _check_array(where, "signal step", self.step, np.int32, (s,))
+        _check_array(where, "signal lane_id", self.lane_id, np.int64, (s,))
+        _check_array(where, "signal state", self.state, np.int8, (s,))
+        _check_array(where, "signal stop_point", self.stop_point, np.float64, (s, 3))
+        _check(bool(np.all((self.step >= 0) & (self.step < num_steps))), where, "signal step out of range")
+        _check(bool(np.all((self.state >= 0) & (self.state <= 8))), where, "unknown signal state code")
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """One scenario. `validate()` runs at construction."""
+
+    dataset: str  # "womd", "av1", "av2"
+    scenario_id: str
+    timestamps_s: np.ndarray  # (T,) float64
+    current_index: int  # index of "now"; history is steps <= current_index
+    tracks: Tracks
+    tracks_to_predict: np.ndarray  # (N,) int32, indices into tracks
+    predict_difficulty: np.ndarray  # (N,) int8, Difficulty
+    sdc_index: int  # index of the autonomous vehicle's track, -1 if none
+    objects_of_interest: np.ndarray  # (M,) int64, track ids (not indices)
+    map: MapFeatures = field(default_factory=MapFeatures.empty)
+    signals: TrafficSignals = field(default_factory=TrafficSignals.empty)
+    city: str = ""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def where(self) -> str:
+        return f"scenario {self.scenario_id!r}"
+
+    def validate(self) -> None:
+        w = self.where
+        _check(isinstance(self.scenario_id, str) and self.scenario_id != "", w, "scenario_id is empty")
+        self.tracks.validate(w)
+        t = self.tracks.num_steps
+        _check_array(w, "timestamps_s", self.timestamps_s, np.float64, (t,))
+        _check(0 <= self.current_index < t, w, f"current index {self.current_index} outside 0..{t - 1}")
+        n = len(self.tracks_to_predict)
+        _check_array(w, "tracks_to_predict", self.tracks_to_predict, np.int32, (n,))
+        _check_array(w, "predict_difficulty", self.predict_difficulty, np.int8, (n,))
+        a = self.tracks.num_tracks
+        _check(bool(np.all((self.tracks_to_predict >= 0) & (self.tracks_to_predict < a))), w,
+               f"tracks_to_predict index outside 0..{a - 1}")
+        _check(len(np.unique(self.tracks_to_predict)) == n, w, "tracks_to_predict lists a track twice")
+        _check(-1 <= self.sdc_index < a, w, f"sdc index {self.sdc_index} outside -1..{a - 1}")
+        _check_array(w, "objects_of_interest", self.objects_of_interest, np.int64, (None,))
+        self.map.validate(w)
+        self.signals.validate(w, t)

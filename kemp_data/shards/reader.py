@@ -1,0 +1,102 @@
+"""Reading shard folders back as batches of numpy arrays shaped as documented in the schema."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, shape_of
+
+MANIFEST = "manifest.json"
+
+
+class ShardError(ValueError):
+    """A shard folder or file is missing, incomplete or of another schema version."""
+
+
+def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    path = Path(folder) / MANIFEST
+    if not path.exists():
+        raise ShardError(f"{folder}: no {MANIFEST}; not a completed kemp shard folder")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ShardError(f"{path}: not valid JSON ({exc})") from exc
+    if manifest.get("schema") != SCHEMA_NAME or manifest.get("schema_version") != SCHEMA_VERSION:
+        raise ShardError(f"{path}: schema {manifest.get('schema')!r} version {manifest.get('schema_version')!r}, "
+                         f"this kemp reads {SCHEMA_NAME!r} version {SCHEMA_VERSION}")
+    return manifest
+
+
+def shard_files(folder: str | os.PathLike[str]) -> list[Path]:
+    """The shard files listed in the folder's manifest, in order."""
+    manifest = read_manifest(folder)
+    files = [Path(folder) / s["file"] for s in manifest["shards"]]
+    missing = [f.name for f in files if not f.exists()]
+    if missing:
+        raise ShardError(f"{folder}: shard files listed in the manifest are missing: {', '.join(missing[:5])}")
+    return files
+
+
+def _arrow_to_numpy(batch: pa.RecordBatch | pa.Table, schema: pa.Schema) -> dict[str, np.ndarray]:
+    out = {}
+    for name in batch.schema.names:
+        col = batch.column(name)
+        if isinstance(col, pa.ChunkedArray):
+            col = col.combine_chunks()
+        field = schema.field(name)
+        if pa.types.is_fixed_size_list(col.type):
+            shape = shape_of(field)
+            flat = col.flatten().to_numpy(zero_copy_only=False)
+            out[name] = flat.reshape(len(col), *shape)
+        elif pa.types.is_string(col.type) or pa.types.is_dictionary(col.type):
+            out[name] = np.asarray(col.to_pylist(), dtype=object)
+        else:
+            out[name] = col.to_numpy(zero_copy_only=False)
+    return out
+
+
+def iter_batches(
+    folder: str | os.PathLike[str],
+    batch_size: int = 256,
+    columns: Sequence[str] | None = None,
+) -> Iterator[dict[str, np.ndarray]]:
+    """Yield dicts of numpy arrays (leading axis: samples, at most `batch_size`) from a shard folder.
+
+    Reads one row group at a time (Parquet) or one shard at a time (NPZ), so memory stays bounded by the
+    batch and row-group size. `columns` selects a subset. String columns come back as object arrays.
+    """
+    if batch_size < 1:
+        raise ValueError("batch_size must be >= 1")
+    for path in shard_files(folder):
+        if path.suffix == ".parquet":
+            pf = pq.ParquetFile(path)
+            schema = pf.schema_arrow
+            for batch in pf.iter_batches(batch_size=batch_size, columns=list(columns) if columns else None):
+                yield _arrow_to_numpy(batch, schema)
+        elif path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                names = list(columns) if columns else [n for n in z.files]
+                data = {n: z[n] for n in names}
+            n = len(next(iter(data.values()))) if data else 0
+            for start in range(0, n, batch_size):
+                yield {k: (v[start : start + batch_size].astype(object) if v.dtype.kind == "U"
+                           else v[start : start + batch_size]) for k, v in data.items()}
+        else:
+            raise ShardError(f"{path}: unknown shard file type")
+
+
+def read_all(folder: str | os.PathLike[str], columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """Every sample of a shard folder in one dict (for small folders and tests)."""
+    parts: dict[str, list[np.ndarray]] = {}
+    for batch in iter_batches(folder, batch_size=4096, columns=columns):
+        for k, v in batch.items():
+            parts.setdefault(k, []).append(v)
+    return {k: np.concatenate(v) for k, v in parts.items()}

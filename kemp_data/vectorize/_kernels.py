@@ -1,0 +1,105 @@
+"""numba kernels of the vectorizer. Plain-numpy references live in tests/vectorize/reference.py."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kemp_data._numba import njit
+
+
+@njit
+def _run_length(points, s, n, closed):
+    """Points to walk for a feature: a polygon not already closed gets its first point again at the end."""
+    if closed and n >= 3:
+        a, b = points[s], points[s + n - 1]
+        if a[0] != b[0] or a[1] != b[1]:
+            return n + 1
+    return n
+
+
+@njit
+def count_segments(point_offsets, points, closed, break_distance, points_per_segment):
+    """Number of fixed-length segments `split_segments` will produce (see there)."""
+    step = points_per_segment - 1
+    total = 0
+    for f in range(len(point_offsets) - 1):
+        s, e = point_offsets[f], point_offsets[f + 1]
+        n = e - s
+        if n == 0:
+            continue
+        m = _run_length(points, s, n, closed[f])
+        run_start = 0
+        for i in range(1, m + 1):
+            brk = i == m
+            if not brk:
+                a = points[s + (i - 1) % n]
+                b = points[s + i % n]
+                brk = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 > break_distance * break_distance
+            if brk:
+                length = i - run_start
+                total += 1 if length <= points_per_segment else (length - 2) // step + 1
+                run_start = i
+    return total
+
+
+@njit
+def split_segments(point_offsets, points, closed, break_distance, points_per_segment,
+                   seg_xy, seg_dir, seg_valid, seg_feature):
+    """Split every map feature into segments of at most `points_per_segment` points (world frame).
+
+    A feature is first cut into runs wherever consecutive points are more than `break_distance` apart;
+    a polygon (closed[f]) gets its first point appended so its last edge is kept. Each run is cut into
+    chunks of `points_per_segment` points that share their boundary point, so no edge is lost between
+    chunks; no segment ever spans two features. `seg_dir` is the unit vector from the previous point of
+    the run to this point (the first point of a run takes the direction to its successor; a one-point
+    feature, such as a stop sign, gets (0, 0)).
+    Outputs (S = count_segments(...), P = points_per_segment): seg_xy (S, P, 2), seg_dir (S, P, 2),
+    seg_valid (S, P), seg_feature (S,) the feature index. Padding is zero with valid False.
+    """
+    step = points_per_segment - 1
+    k = 0
+    for f in range(len(point_offsets) - 1):
+        s, e = point_offsets[f], point_offsets[f + 1]
+        n = e - s
+        if n == 0:
+            continue
+        m = _run_length(points, s, n, closed[f])
+        run_start = 0
+        for i in range(1, m + 1):
+            brk = i == m
+            if not brk:
+                a = points[s + (i - 1) % n]
+                b = points[s + i % n]
+                brk = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 > break_distance * break_distance
+            if not brk:
+                continue
+            length = i - run_start
+            c0 = run_start
+            while True:
+                c1 = min(c0 + points_per_segment, i)
+                for j in range(c0, c1):
+                    p = points[s + j % n]
+                    q = j - c0
+                    seg_xy[k, q, 0] = p[0]
+                    seg_xy[k, q, 1] = p[1]
+                    seg_valid[k, q] = True
+                    # direction: from the previous run point, or to the next for the run's first point
+                    if j > run_start:
+                        o = points[s + (j - 1) % n]
+                        dx, dy = p[0] - o[0], p[1] - o[1]
+                    elif length > 1:
+                        o = points[s + (j + 1) % n]
+                        dx, dy = o[0] - p[0], o[1] - p[1]
+                    else:
+                        dx, dy = 0.0, 0.0
+                    norm = np.sqrt(dx * dx + dy * dy)
+                    if norm > 0:
+                        seg_dir[k, q, 0] = dx / norm
+                        seg_dir[k, q, 1] = dy / norm
+                seg_feature[k] = f
+                k += 1
+                if c1 >= i:
+                    break
+                c0 = c1 - 1  # share the boundary point
+            run_start = i
+    return k

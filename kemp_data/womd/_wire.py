@@ -1,0 +1,443 @@
+"""A numba decoder of the Scenario protobuf wire format that fills numpy arrays directly.
+
+Reading fields through Python protobuf objects costs ~20 ms per WOMD scenario (7,500 object states and
+20,000 map points, each an attribute access); this walks the bytes once, filling
+arrays sized by an upper bound, in a few ms.
+It follows protobuf's parsing rules for what WOMD files contain: unknown fields and fields of an
+unexpected wire type are skipped, the last value of a singular field wins, a singular sub-message that
+appears twice is merged, repeated scalars are accepted packed or unpacked, and a `oneof` keeps its last
+member. Tested field by field against the protobuf-object path (`decode="protobuf"`).
+
+Field numbers: WOMD spec §10 (see scenario.proto). Only Scenario is decoded here.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from kemp_data._numba import njit
+
+# Indices into the counters array.
+C_TS, C_TRK, C_ST, C_OOI, C_TTP, C_MF, C_PT, C_ENTRY, C_EXIT, C_SL, C_DYN, C_LS = range(12)
+# Scalars array.
+S_ID_POS, S_ID_LEN, S_CUR, S_SDC, S_HAS_CUR, S_HAS_SDC = range(6)
+
+_WT_VARINT, _WT_I64, _WT_LEN, _WT_I32 = 0, 1, 2, 5
+
+
+class _Scratch(NamedTuple):
+    """8 bytes seen as uint8, float64 and float32: reinterprets wire bytes without creating array views."""
+
+    u8: np.ndarray
+    f64: np.ndarray
+    f32: np.ndarray
+
+    @classmethod
+    def make(cls) -> _Scratch:
+        u8 = np.zeros(8, np.uint8)
+        return cls(u8, u8.view(np.float64), u8[:4].view(np.float32))
+
+
+@njit
+def _varint(buf, pos, end):
+    if pos < end and buf[pos] < 0x80:  # fast path: tags and small values are one byte
+        return np.int64(buf[pos]), pos + 1
+    result = 0
+    shift = 0
+    while pos < end and shift < 64:  # at most 10 bytes
+        b = np.int64(buf[pos])
+        pos += 1
+        result |= (b & 0x7F) << shift
+        if b < 0x80:
+            return result, pos
+        shift += 7
+    raise ValueError("truncated or over-long varint")
+
+
+@njit
+def _skip(buf, pos, end, wt):
+    if wt == _WT_VARINT:
+        _, pos = _varint(buf, pos, end)
+    elif wt == _WT_I64:
+        pos += 8
+    elif wt == _WT_LEN:
+        _, pos = _len(buf, pos, end)
+    elif wt == _WT_I32:
+        pos += 4
+    else:
+        pos = end + 1  # groups (3, 4) and codes 6, 7 do not occur in these messages
+    if pos <= end:
+        return pos
+    raise ValueError("field runs past its message or has an unsupported wire type")
+
+
+@njit
+def _len(buf, pos, end):
+    n, pos = _varint(buf, pos, end)
+    if 0 <= n <= end - pos:
+        return pos, pos + n
+    raise ValueError("length-delimited field runs past its message")
+
+
+@njit
+def _f64(buf, pos, end, scr):
+    """Little-endian double at pos. `scr` is an 8-byte scratch array whose bytes are reinterpreted."""
+    if pos + 8 <= end:
+        for k in range(8):
+            scr.u8[k] = buf[pos + k]
+        return scr.f64[0], pos + 8
+    raise ValueError("truncated fixed64 field")
+
+
+@njit
+def _f32(buf, pos, end, scr):
+    if pos + 4 <= end:
+        for k in range(4):
+            scr.u8[k] = buf[pos + k]
+        return scr.f32[0], pos + 4
+    raise ValueError("truncated fixed32 field")
+
+
+@njit
+def _count_varints(buf, pos, end):
+    n = 0
+    for i in range(pos, end):
+        if buf[i] < 0x80:
+            n += 1
+    return n
+
+
+@njit
+def _map_point(buf, pos, end, out, row, scr):
+    """Merge a MapPoint into out[row] (fields absent in the bytes keep their value)."""
+    while pos < end:
+        tag, pos = _varint(buf, pos, end)
+        fn, wt = tag >> 3, tag & 7
+        if 1 <= fn <= 3 and wt == _WT_I64:
+            v, pos = _f64(buf, pos, end, scr)
+            if row >= 0:
+                out[row, fn - 1] = v
+        else:
+            pos = _skip(buf, pos, end, wt)
+
+
+@njit
+def _int64s(buf, pos, end, wt, fill, cnt, ci, out):
+    """A repeated int64 field occurrence, packed or not: append to out at cnt[ci]."""
+    if wt == _WT_VARINT:
+        v, pos = _varint(buf, pos, end)
+        if fill:
+            out[cnt[ci]] = v
+        cnt[ci] += 1
+        return pos, 1
+    s, e = _len(buf, pos, end)
+    if not fill:
+        k = _count_varints(buf, s, e)
+        cnt[ci] += k
+        return e, k
+    k = 0
+    p = s
+    while p < e:
+        v, p = _varint(buf, p, e)
+        out[cnt[ci]] = v
+        cnt[ci] += 1
+        k += 1
+    return e, k
+
+
+@njit
+def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
+    if fill:
+        st_f64[row, :] = 0.0
+        st_f32[row, :] = 0.0
+        st_valid[row] = False
+    while pos < end:
+        tag, pos = _varint(buf, pos, end)
+        fn, wt = tag >> 3, tag & 7
+        if 2 <= fn <= 4 and wt == _WT_I64:
+            v, pos = _f64(buf, pos, end, scr)
+            if fill:
+                st_f64[row, fn - 2] = v
+        elif 5 <= fn <= 10 and wt == _WT_I32:
+            f, pos = _f32(buf, pos, end, scr)
+            if fill:
+                st_f32[row, fn - 5] = f
+        elif fn == 11 and wt == _WT_VARINT:
+            v, pos = _varint(buf, pos, end)
+            if fill:
+                st_valid[row] = v != 0
+        else:
+            pos = _skip(buf, pos, end, wt)
+
+
+@njit
+def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f32, st_valid, ooi, ttp,
+            mf_id, mf_kind, mf_sub, mf_speed, mf_npts, mf_nentry, mf_nexit, mf_nsl, pts, entry, exit_, sl,
+            dyn_nls, ls_lane, ls_state, ls_stop):
+    end = len(buf)
+    pos = 0
+    while pos < end:
+        tag, pos = _varint(buf, pos, end)
+        fn, wt = tag >> 3, tag & 7
+        if fn == 1 and wt == _WT_I64:  # timestamps_seconds, unpacked
+            v, pos = _f64(buf, pos, end, scr)
+            if fill:
+                ts[cnt[C_TS]] = v
+            cnt[C_TS] += 1
+        elif fn == 1 and wt == _WT_LEN:  # timestamps_seconds, packed
+            s, e = _len(buf, pos, end)
+            if (e - s) % 8 != 0:
+                raise ValueError("packed double field length is not a multiple of 8")
+            for p in range(s, e, 8):
+                v, _ = _f64(buf, p, e, scr)
+                if fill:
+                    ts[cnt[C_TS]] = v
+                cnt[C_TS] += 1
+            pos = e
+        elif fn == 2 and wt == _WT_LEN:  # tracks
+            s, e = _len(buf, pos, end)
+            t = cnt[C_TRK]
+            nst = 0
+            if fill:
+                trk_id[t] = 0
+                trk_type[t] = 0
+            p = s
+            while p < e:
+                tg, p = _varint(buf, p, e)
+                f2, w2 = tg >> 3, tg & 7
+                if f2 == 1 and w2 == _WT_VARINT:
+                    v, p = _varint(buf, p, e)
+                    if fill:
+                        trk_id[t] = np.int32(v)
+                elif f2 == 2 and w2 == _WT_VARINT:
+                    v, p = _varint(buf, p, e)
+                    if fill and 0 <= v <= 4:  # proto2 closed enum: unknown values are not stored
+                        trk_type[t] = np.int32(v)
+                elif f2 == 3 and w2 == _WT_LEN:
+                    s3, e3 = _len(buf, p, e)
+                    _object_state(buf, s3, e3, fill, cnt[C_ST], st_f64, st_f32, st_valid, scr)
+                    cnt[C_ST] += 1
+                    nst += 1
+                    p = e3
+                else:
+                    p = _skip(buf, p, e, w2)
+            if fill:
+                trk_nst[t] = nst
+            cnt[C_TRK] += 1
+            pos = e
+        elif fn == 4:  # objects_of_interest (int32, packed or not)
+            if wt == _WT_VARINT or wt == _WT_LEN:
+                pos, _ = _int64s(buf, pos, end, wt, fill, cnt, C_OOI, ooi)
+            else:
+                pos = _skip(buf, pos, end, wt)
+        elif fn == 5 and wt == _WT_LEN:  # scenario_id
+            s, e = _len(buf, pos, end)
+            sc[S_ID_POS] = s
+            sc[S_ID_LEN] = e - s
+            pos = e
+        elif fn == 6 and wt == _WT_VARINT:
+            v, pos = _varint(buf, pos, end)
+            sc[S_SDC] = np.int32(v)
+            sc[S_HAS_SDC] = 1
+        elif fn == 10 and wt == _WT_VARINT:
+            v, pos = _varint(buf, pos, end)
+            sc[S_CUR] = np.int32(v)
+            sc[S_HAS_CUR] = 1
+        elif fn == 11 and wt == _WT_LEN:  # tracks_to_predict
+            s, e = _len(buf, pos, end)
+            r = cnt[C_TTP]
+            if fill:
+                ttp[r, 0] = 0
+                ttp[r, 1] = 0
+            p = s
+            while p < e:
+                tg, p = _varint(buf, p, e)
+                f2, w2 = tg >> 3, tg & 7
+                if (f2 == 1 or f2 == 2) and w2 == _WT_VARINT:
+                    v, p = _varint(buf, p, e)
+                    if fill and (f2 == 1 or 0 <= v <= 2):
+                        ttp[r, f2 - 1] = np.int32(v)
+                else:
+                    p = _skip(buf, p, e, w2)
+            cnt[C_TTP] += 1
+            pos = e
+        elif fn == 7 and wt == _WT_LEN:  # dynamic_map_states
+            s, e = _len(buf, pos, end)
+            d = cnt[C_DYN]
+            n = 0
+            p = s
+            while p < e:
+                tg, p = _varint(buf, p, e)
+                f2, w2 = tg >> 3, tg & 7
+                if f2 == 1 and w2 == _WT_LEN:
+                    s3, e3 = _len(buf, p, e)
+                    r = cnt[C_LS]
+                    if fill:
+                        ls_lane[r] = 0
+                        ls_state[r] = 0
+                        ls_stop[r, 0] = 0.0
+                        ls_stop[r, 1] = 0.0
+                        ls_stop[r, 2] = 0.0
+                    q = s3
+                    while q < e3:
+                        tg3, q = _varint(buf, q, e3)
+                        f3, w3 = tg3 >> 3, tg3 & 7
+                        if f3 == 1 and w3 == _WT_VARINT:
+                            v, q = _varint(buf, q, e3)
+                            if fill:
+                                ls_lane[r] = v
+                        elif f3 == 2 and w3 == _WT_VARINT:
+                            v, q = _varint(buf, q, e3)
+                            if fill and 0 <= v <= 8:
+                                ls_state[r] = np.int32(v)
+                        elif f3 == 3 and w3 == _WT_LEN:
+                            s4, e4 = _len(buf, q, e3)
+                            _map_point(buf, s4, e4, ls_stop, r if fill else -1, scr)
+                            q = e4
+                        else:
+                            q = _skip(buf, q, e3, w3)
+                    cnt[C_LS] += 1
+                    n += 1
+                    p = e3
+                else:
+                    p = _skip(buf, p, e, w2)
+            if fill:
+                dyn_nls[d] = n
+            cnt[C_DYN] += 1
+            pos = e
+        elif fn == 8 and wt == _WT_LEN:  # map_features
+            s, e = _len(buf, pos, end)
+            pos = e
+            m = cnt[C_MF]
+            kind = 0
+            pt0, en0, ex0, sl0 = cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL]
+            single_pt = -1  # row of the stop sign position, merged if it appears twice
+            fid = 0
+            sub = 0
+            speed = np.nan
+            p = s
+            while p < e:
+                tg, p = _varint(buf, p, e)
+                f2, w2 = tg >> 3, tg & 7
+                if f2 == 1 and w2 == _WT_VARINT:
+                    fid, p = _varint(buf, p, e)
+                    continue
+                if not ((3 <= f2 <= 5 or 7 <= f2 <= 10) and w2 == _WT_LEN):
+                    p = _skip(buf, p, e, w2)
+                    continue
+                if f2 != kind:  # a new oneof member replaces the previous one
+                    kind = f2
+                    cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL] = pt0, en0, ex0, sl0
+                    single_pt = -1
+                    sub = 0
+                    speed = np.nan
+                    if kind == 3:
+                        speed = 0.0
+                s3, e3 = _len(buf, p, e)
+                p = e3
+                q = s3
+                while q < e3:
+                    tg3, q = _varint(buf, q, e3)
+                    f3, w3 = tg3 >> 3, tg3 & 7
+                    if kind == 3 and f3 == 1 and w3 == _WT_I64:
+                        speed, q = _f64(buf, q, e3, scr)
+                    elif (kind == 3 or kind == 4 or kind == 5) and f3 == (2 if kind == 3 else 1) and w3 == _WT_VARINT:
+                        v, q = _varint(buf, q, e3)
+                        if 0 <= v <= (3 if kind == 3 else (8 if kind == 4 else 2)):
+                            sub = np.int32(v)
+                    elif ((kind == 3 and f3 == 8) or ((kind == 4 or kind == 5) and f3 == 2)
+                          or (kind >= 8 and f3 == 1)) and w3 == _WT_LEN:
+                        s4, e4 = _len(buf, q, e3)
+                        r = cnt[C_PT]
+                        if fill:
+                            pts[r, 0] = 0.0
+                            pts[r, 1] = 0.0
+                            pts[r, 2] = 0.0
+                        _map_point(buf, s4, e4, pts, r if fill else -1, scr)
+                        cnt[C_PT] += 1
+                        q = e4
+                    elif kind == 3 and f3 == 9 and (w3 == _WT_VARINT or w3 == _WT_LEN):
+                        q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_ENTRY, entry)
+                    elif kind == 3 and f3 == 10 and (w3 == _WT_VARINT or w3 == _WT_LEN):
+                        q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_EXIT, exit_)
+                    elif kind == 7 and f3 == 1 and (w3 == _WT_VARINT or w3 == _WT_LEN):
+                        q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_SL, sl)
+                    elif kind == 7 and f3 == 2 and w3 == _WT_LEN:
+                        s4, e4 = _len(buf, q, e3)
+                        if single_pt < 0:
+                            single_pt = cnt[C_PT]
+                            if fill:
+                                pts[single_pt, 0] = 0.0
+                                pts[single_pt, 1] = 0.0
+                                pts[single_pt, 2] = 0.0
+                            cnt[C_PT] += 1
+                        _map_point(buf, s4, e4, pts, single_pt if fill else -1, scr)
+                        q = e4
+                    else:
+                        q = _skip(buf, q, e3, w3)
+            if fill:
+                mf_id[m] = fid
+                mf_kind[m] = kind
+                mf_sub[m] = sub
+                mf_speed[m] = speed
+                mf_npts[m] = cnt[C_PT] - pt0
+                mf_nentry[m] = cnt[C_ENTRY] - en0
+                mf_nexit[m] = cnt[C_EXIT] - ex0
+                mf_nsl[m] = cnt[C_SL] - sl0
+            cnt[C_MF] += 1
+        else:
+            pos = _skip(buf, pos, end, wt)
+    return 0
+
+
+def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str | bool]:
+    """Decode one serialized Scenario into flat arrays (see the keys below). Raises ValueError on bad bytes."""
+    buf = np.frombuffer(payload, np.uint8)
+    scr = _Scratch.make()
+    cnt = np.zeros(12, np.int64)
+    sc = np.zeros(6, np.int64)
+    # One pass into arrays sized by an upper bound (every message takes >= 2 bytes, every value >= 1):
+    # np.empty only commits the pages that are written, and the results are copied out at the end.
+    m = len(buf) // 2 + 1
+    v = len(buf) + 1
+    spec = {
+        "timestamps": (C_TS, (v,), np.float64),
+        "track_id": (C_TRK, (m,), np.int64),
+        "track_type": (C_TRK, (m,), np.int32),
+        "track_num_states": (C_TRK, (m,), np.int64),
+        "state_f64": (C_ST, (m, 3), np.float64),
+        "state_f32": (C_ST, (m, 6), np.float32),
+        "state_valid": (C_ST, (m,), np.bool_),
+        "objects_of_interest": (C_OOI, (v,), np.int64),
+        "tracks_to_predict": (C_TTP, (m, 2), np.int64),
+        "map_id": (C_MF, (m,), np.int64),
+        "map_kind": (C_MF, (m,), np.int32),
+        "map_subtype": (C_MF, (m,), np.int32),
+        "map_speed_limit": (C_MF, (m,), np.float64),
+        "map_num_points": (C_MF, (m,), np.int64),
+        "map_num_entry": (C_MF, (m,), np.int64),
+        "map_num_exit": (C_MF, (m,), np.int64),
+        "map_num_stop_lanes": (C_MF, (m,), np.int64),
+        "map_points": (C_PT, (m, 3), np.float64),
+        "entry_lanes": (C_ENTRY, (v,), np.int64),
+        "exit_lanes": (C_EXIT, (v,), np.int64),
+        "stop_sign_lanes": (C_SL, (v,), np.int64),
+        "dyn_num_lane_states": (C_DYN, (m,), np.int64),
+        "lane_state_lane": (C_LS, (m,), np.int64),
+        "lane_state_state": (C_LS, (m,), np.int32),
+        "lane_state_stop_point": (C_LS, (m, 3), np.float64),
+    }
+    work = {k: np.empty(shape, dtype) for k, (_, shape, dtype) in spec.items()}
+    _decode(buf, scr, True, cnt, sc, *work.values())
+    out: dict[str, Any] = {k: work[k][: cnt[c]].copy() for k, (c, _, _) in spec.items()}
+    out["scenario_id"] = bytes(payload[sc[S_ID_POS] : sc[S_ID_POS] + sc[S_ID_LEN]]).decode("utf-8", "replace")
+    out["current_time_index"] = int(sc[S_CUR])
+    out["sdc_track_index"] = int(sc[S_SDC])
+    out["has_current_time_index"] = bool(sc[S_HAS_CUR])
+    out["has_sdc_track_index"] = bool(sc[S_HAS_SDC])
+    return out
+
+
+__all__ = ["decode_scenario_arrays"]
