@@ -106,7 +106,7 @@ def _check_array(where: str, name: str, a: np.ndarray, dtype: type, shape: tuple
         isinstance(a, np.ndarray)
         and a.dtype == dtype
         and a.ndim == len(shape)
-        and all(want is None or got == want for got, want in zip(a.shape, shape))
+        and all(want is None or got == want for got, want in zip(a.shape, shape, strict=True))
     )
     if not ok:
         got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__

@@ -56,7 +56,6 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
     Outputs (S = count_segments(...), P = points_per_segment): seg_xy (S, P, 2), seg_dir (S, P, 2),
     seg_valid (S, P), seg_feature (S,) the feature index. Padding is zero with valid False.
     """
-    step = points_per_segment - 1
     k = 0
     for f in range(len(point_offsets) - 1):
         s, e = point_offsets[f], point_offsets[f + 1]
@@ -103,3 +102,21 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
                 c0 = c1 - 1  # share the boundary point
             run_start = i
     return k
+
+
+@njit
+def segment_distances(seg_xy, seg_valid, qx, qy):
+    """(S,) squared distance from (qx, qy) to each segment's nearest valid point (inf if it has none)."""
+    s_count, p_count = seg_valid.shape
+    out = np.full(s_count, np.inf)
+    for s in range(s_count):
+        best = np.inf
+        for p in range(p_count):
+            if seg_valid[s, p]:
+                dx = seg_xy[s, p, 0] - qx
+                dy = seg_xy[s, p, 1] - qy
+                d = dx * dx + dy * dy
+                if d < best:
+                    best = d
+        out[s] = best
+    return out

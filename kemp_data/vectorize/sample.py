@@ -163,10 +163,9 @@ def _sample(scene: Scene, t: int, segments: MapSegments, cfg: VectorizeConfig) -
 
     # Map: the nearest segments to a query point ahead of the agent, by their closest valid point.
     q = to_world_frame(np.asarray(cfg.map_center_offset_m), origin, heading)
-    m_cap, p = cfg.max_polylines, cfg.points_per_polyline
+    m_cap = cfg.max_polylines
     if len(segments.valid):
-        d2 = ((segments.xy - q) ** 2).sum(-1)
-        dmin = np.where(segments.valid, d2, np.inf).min(axis=1)
+        dmin = _kernels.segment_distances(segments.xy, segments.valid, float(q[0]), float(q[1]))
         k = min(m_cap, len(dmin))
         part = np.argpartition(dmin, k - 1)[:k] if k < len(dmin) else np.arange(len(dmin))
         chosen = part[np.lexsort((part, dmin[part]))]

@@ -28,16 +28,19 @@ _WT_VARINT, _WT_I64, _WT_LEN, _WT_I32 = 0, 1, 2, 5
 
 
 class _Scratch(NamedTuple):
-    """8 bytes seen as uint8, float64 and float32: reinterprets wire bytes without creating array views."""
+    """One word seen as uint64/float64 and uint32/float32: a little-endian value is assembled as an integer
+    and stored once, then read back as a float (byte-wise copies would stall store forwarding)."""
 
-    u8: np.ndarray
+    u64: np.ndarray
     f64: np.ndarray
+    u32: np.ndarray
     f32: np.ndarray
 
     @classmethod
     def make(cls) -> _Scratch:
-        u8 = np.zeros(8, np.uint8)
-        return cls(u8, u8.view(np.float64), u8[:4].view(np.float32))
+        u64 = np.zeros(1, np.uint64)
+        u32 = np.zeros(1, np.uint32)
+        return cls(u64, u64.view(np.float64), u32, u32.view(np.float32))
 
 
 @njit
@@ -83,10 +86,12 @@ def _len(buf, pos, end):
 
 @njit
 def _f64(buf, pos, end, scr):
-    """Little-endian double at pos. `scr` is an 8-byte scratch array whose bytes are reinterpreted."""
+    """The little-endian double at pos, and the position after it."""
     if pos + 8 <= end:
+        u = np.uint64(0)
         for k in range(8):
-            scr.u8[k] = buf[pos + k]
+            u |= np.uint64(buf[pos + k]) << np.uint64(8 * k)
+        scr.u64[0] = u
         return scr.f64[0], pos + 8
     raise ValueError("truncated fixed64 field")
 
@@ -94,8 +99,10 @@ def _f64(buf, pos, end, scr):
 @njit
 def _f32(buf, pos, end, scr):
     if pos + 4 <= end:
+        u = np.uint32(0)
         for k in range(4):
-            scr.u8[k] = buf[pos + k]
+            u |= np.uint32(buf[pos + k]) << np.uint32(8 * k)
+        scr.u32[0] = u
         return scr.f32[0], pos + 4
     raise ValueError("truncated fixed32 field")
 
@@ -109,9 +116,16 @@ def _count_varints(buf, pos, end):
     return n
 
 
-@njit
+@njit(inline="always")  # hot: called per map point; a real call costs more than its body
 def _map_point(buf, pos, end, out, row, scr):
     """Merge a MapPoint into out[row] (fields absent in the bytes keep their value)."""
+    if end - pos == 27 and buf[pos] == 0x09 and buf[pos + 9] == 0x11 and buf[pos + 18] == 0x19:
+        # fast path: x, y, z all present, in field order (how WOMD files are written)
+        if row >= 0:
+            out[row, 0] = _f64(buf, pos + 1, end, scr)[0]
+            out[row, 1] = _f64(buf, pos + 10, end, scr)[0]
+            out[row, 2] = _f64(buf, pos + 19, end, scr)[0]
+        return
     while pos < end:
         tag, pos = _varint(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
@@ -147,12 +161,25 @@ def _int64s(buf, pos, end, wt, fill, cnt, ci, out):
     return e, k
 
 
-@njit
+@njit(inline="always")  # hot: called per object state
 def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
     if fill:
         st_f64[row, :] = 0.0
         st_f32[row, :] = 0.0
         st_valid[row] = False
+    if end - pos == 59 and buf[pos] == 0x11 and buf[pos + 27] == 0x2D and buf[pos + 57] == 0x58:
+        # fast path: every field present, in field order (a valid state as WOMD files write it)
+        ok = buf[pos + 9] == 0x19 and buf[pos + 18] == 0x21 and buf[pos + 58] < 0x80
+        for k in range(1, 6):
+            ok = ok and buf[pos + 27 + 5 * k] == 0x2D + 8 * k
+        if ok:
+            if fill:
+                for k in range(3):
+                    st_f64[row, k] = _f64(buf, pos + 1 + 9 * k, end, scr)[0]
+                for k in range(6):
+                    st_f32[row, k] = _f32(buf, pos + 28 + 5 * k, end, scr)[0]
+                st_valid[row] = buf[pos + 58] != 0
+            return
     while pos < end:
         tag, pos = _varint(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
@@ -170,6 +197,39 @@ def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
                 st_valid[row] = v != 0
         else:
             pos = _skip(buf, pos, end, wt)
+
+
+@njit
+def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
+    """Decode consecutive `states` fields of a Track (the first tag already read) in a tight loop."""
+    k = 0
+    while True:
+        s3, e3 = _len(buf, p, e)
+        _object_state(buf, s3, e3, fill, row0 + k, st_f64, st_f32, st_valid, scr)
+        k += 1
+        p = e3
+        if p >= e or buf[p] != 0x1A:  # next field is not another state (field 3, length-delimited)
+            return p, k
+        p += 1
+
+
+@njit
+def _point_run(buf, q, e, tag, fill, row0, pts, scr):
+    """Decode consecutive MapPoint fields with the same one-byte tag (the first tag already read)."""
+    k = 0
+    while True:
+        s4, e4 = _len(buf, q, e)
+        r = row0 + k
+        if fill:
+            pts[r, 0] = 0.0
+            pts[r, 1] = 0.0
+            pts[r, 2] = 0.0
+        _map_point(buf, s4, e4, pts, r if fill else -1, scr)
+        k += 1
+        q = e4
+        if q >= e or buf[q] != tag:
+            return q, k
+        q += 1
 
 
 @njit
@@ -216,11 +276,9 @@ def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f
                     if fill and 0 <= v <= 4:  # proto2 closed enum: unknown values are not stored
                         trk_type[t] = np.int32(v)
                 elif f2 == 3 and w2 == _WT_LEN:
-                    s3, e3 = _len(buf, p, e)
-                    _object_state(buf, s3, e3, fill, cnt[C_ST], st_f64, st_f32, st_valid, scr)
-                    cnt[C_ST] += 1
-                    nst += 1
-                    p = e3
+                    p, k = _state_run(buf, p, e, fill, cnt[C_ST], st_f64, st_f32, st_valid, scr)
+                    cnt[C_ST] += k
+                    nst += k
                 else:
                     p = _skip(buf, p, e, w2)
             if fill:
@@ -349,15 +407,8 @@ def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f
                             sub = np.int32(v)
                     elif ((kind == 3 and f3 == 8) or ((kind == 4 or kind == 5) and f3 == 2)
                           or (kind >= 8 and f3 == 1)) and w3 == _WT_LEN:
-                        s4, e4 = _len(buf, q, e3)
-                        r = cnt[C_PT]
-                        if fill:
-                            pts[r, 0] = 0.0
-                            pts[r, 1] = 0.0
-                            pts[r, 2] = 0.0
-                        _map_point(buf, s4, e4, pts, r if fill else -1, scr)
-                        cnt[C_PT] += 1
-                        q = e4
+                        q, k = _point_run(buf, q, e3, tg3, fill, cnt[C_PT], pts, scr)
+                        cnt[C_PT] += k
                     elif kind == 3 and f3 == 9 and (w3 == _WT_VARINT or w3 == _WT_LEN):
                         q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_ENTRY, entry)
                     elif kind == 3 and f3 == 10 and (w3 == _WT_VARINT or w3 == _WT_LEN):
@@ -432,6 +483,8 @@ def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str |
     work = {k: np.empty(shape, dtype) for k, (_, shape, dtype) in spec.items()}
     _decode(buf, scr, True, cnt, sc, *work.values())
     out: dict[str, Any] = {k: work[k][: cnt[c]].copy() for k, (c, _, _) in spec.items()}
+    # objects_of_interest is int32 on the wire: protobuf keeps the low 32 bits of the varint, as for track ids.
+    out["objects_of_interest"] = out["objects_of_interest"].astype(np.int32).astype(np.int64)
     out["scenario_id"] = bytes(payload[sc[S_ID_POS] : sc[S_ID_POS] + sc[S_ID_LEN]]).decode("utf-8", "replace")
     out["current_time_index"] = int(sc[S_CUR])
     out["sdc_track_index"] = int(sc[S_SDC])

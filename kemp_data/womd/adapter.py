@@ -22,8 +22,8 @@ from kemp_data.scene import (
     Ragged,
     Scene,
     SceneError,
-    TrafficSignals,
     Tracks,
+    TrafficSignals,
 )
 
 Decoder = Literal["numba", "protobuf"]
@@ -102,7 +102,7 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
         npts = npts[keep]
     kinds_k = kinds[keep]
     subs = d["map_subtype"][keep]
-    ptypes = np.array([polyline_type(int(k), int(s)) for k, s in zip(kinds_k, subs)], np.int8)
+    ptypes = np.array([polyline_type(int(k), int(s)) for k, s in zip(kinds_k, subs, strict=True)], np.int8)
     speed = d["map_speed_limit"][keep].astype(np.float32)
     mf = MapFeatures(
         ids=d["map_id"][keep],
@@ -140,6 +140,8 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
 def scene_from_proto(msg: Any) -> Scene:
     """Build a Scene from a parsed Scenario message by plain attribute access (the reference path)."""
     sid = msg.scenario_id
+    if isinstance(sid, bytes):  # protobuf hands back a proto2 string that is not valid UTF-8 as bytes
+        sid = sid.decode("utf-8", "replace")  # as the wire decoder does
     where = f"scenario {sid!r}"
     tr = msg.tracks
     states = [s for track in tr for s in track.states]

@@ -1,0 +1,172 @@
+"""Benchmark: WOMD parsing and conversion throughput, shard size and peak memory, side by side.
+
+    python bench/bench_womd_convert.py [--scenarios 64] [--files 2] [--workdir DIR] [--json FILE]
+
+Generates realistic synthetic scenarios (80 tracks x 91 steps, ~20,000 map points, like real WOMD) with
+kemp's own generator, then measures on the same files, one process, one core:
+  - framing only: TFRecord read + both CRC-32C checks (MB/s)
+  - protobuf parse: `Scenario.FromString` (upb) of every record, no field access (MB/s)
+  - kemp numba decode: wire bytes -> Scene arrays (MB/s, scenarios/s)
+  - naive extraction: protobuf parse + per-field attribute access into lists, as MTR/ScenarioNet do
+  - end to end: kemp-preprocess (numba decoder, and protobuf decoder), scenarios/s and samples/s
+  - bytes on disk per sample, shard bytes / raw TFRecord bytes
+  - peak RSS of a conversion of 1, 2 and 4 files in a fresh process (memory flat in the number of files)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _generate(workdir: Path, scenarios: int, files: int) -> list[Path]:
+    from kemp_data.womd.synthetic import write_synthetic_file
+
+    paths = []
+    per = max(1, scenarios // files)
+    for i in range(files):
+        p = workdir / f"bench.tfrecord-{i:05d}-of-{files:05d}"
+        if not p.exists():
+            write_synthetic_file(p, list(range(1000 + i * per, 1000 + (i + 1) * per)), num_tracks=80,
+                                 num_map_points=20_000, num_to_predict=4)
+        paths.append(p)
+    return paths
+
+
+def _timeit(fn, repeat: int = 2) -> float:  # noqa: ANN001
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _naive_extract(msg) -> dict:  # noqa: ANN001 - the common pure-Python approach, for comparison
+    tracks = []
+    for tr in msg.tracks:
+        tracks.append([[s.center_x, s.center_y, s.center_z, s.length, s.width, s.height, s.heading,
+                        s.velocity_x, s.velocity_y, s.valid] for s in tr.states])
+    polylines = []
+    for f in msg.map_features:
+        kind = f.WhichOneof("feature_data")
+        data = getattr(f, kind)
+        if kind in ("lane", "road_line", "road_edge"):
+            polylines.append([[p.x, p.y, p.z] for p in data.polyline])
+        elif kind == "stop_sign":
+            polylines.append([[data.position.x, data.position.y, data.position.z]])
+        else:
+            polylines.append([[p.x, p.y, p.z] for p in data.polygon])
+    lights = [[(ls.lane, ls.state, ls.stop_point.x, ls.stop_point.y) for ls in d.lane_states]
+              for d in msg.dynamic_map_states]
+    return {"tracks": tracks, "polylines": polylines, "lights": lights}
+
+
+def _peak_rss_convert(files: list[Path], out: Path) -> tuple[float, float]:
+    """Run a conversion in a fresh process; return (peak RSS MB, seconds)."""
+    code = (
+        "import resource, sys, time; from kemp_data.womd import convert_womd; t=time.perf_counter(); "
+        f"convert_womd({[str(f) for f in files]!r}, {str(out)!r}, overwrite=True); "
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, time.perf_counter() - t)"
+    )
+    res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    rss, secs = res.stdout.split()
+    return float(rss), float(secs)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenarios", type=int, default=64)
+    ap.add_argument("--files", type=int, default=2)
+    ap.add_argument("--workdir", type=Path, default=None, help="keep generated data here (default: temp)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    args = ap.parse_args()
+
+    from kemp_data.io.tfrecord import read_tfrecord
+    from kemp_data.womd import convert_womd
+    from kemp_data.womd._wire import decode_scenario_arrays
+    from kemp_data.womd.adapter import decode_scenario
+    from kemp_data.womd.proto import parse_scenario
+
+    tmp = Path(tempfile.mkdtemp(prefix="kemp-bench-"))
+    workdir = args.workdir or tmp
+    workdir.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    files = _generate(workdir, args.scenarios, args.files)
+    gen_s = time.perf_counter() - t
+    raw_bytes = sum(f.stat().st_size for f in files)
+    payloads = [r.payload for f in files for r in read_tfrecord(f)]
+    n = len(payloads)
+    mb = raw_bytes / 1e6
+    decode_scenario(payloads[0])  # compile / load the numba cache outside the timings
+
+    rows = []
+
+    def row(name: str, seconds: float, scenarios: int = n, extra: str = "") -> None:
+        rows.append({"step": name, "seconds": seconds, "MB_per_s": mb / seconds, "scenarios_per_s": scenarios / seconds,
+                     "note": extra})
+
+    row("framing + CRC only", _timeit(lambda: [None for f in files for _ in read_tfrecord(f)]))
+    row("protobuf parse (upb), no field access", _timeit(lambda: [parse_scenario(p) for p in payloads]))
+    row("kemp numba decode -> arrays", _timeit(lambda: [decode_scenario_arrays(p) for p in payloads]))
+    row("kemp numba decode -> Scene (validated)", _timeit(lambda: [decode_scenario(p) for p in payloads]))
+    row("naive: protobuf parse + attribute access", _timeit(lambda: [_naive_extract(parse_scenario(p))
+                                                                       for p in payloads], repeat=1))
+    row("protobuf decode -> Scene", _timeit(lambda: [decode_scenario(p, "protobuf") for p in payloads], repeat=1))
+
+    out = tmp / "shards"
+    results = {}
+    for decoder in ("numba", "protobuf"):
+        t = time.perf_counter()
+        summary = convert_womd(files, out, overwrite=True, decoder=decoder)
+        secs = time.perf_counter() - t
+        results[decoder] = summary
+        row(f"end to end, kemp-preprocess --decoder {decoder}", secs,
+            extra=f"{summary.samples / secs:.0f} samples/s")
+    s = results["numba"]
+    size = {"raw_tfrecord_bytes": raw_bytes, "shard_bytes": s.bytes_written, "samples": s.samples,
+            "bytes_per_sample": s.bytes_written / max(1, s.samples), "shard_to_raw": s.bytes_written / raw_bytes}
+
+    mem = []
+    for k in (1, 2, 4):
+        subset = (files * 4)[:k] if k <= len(files) else None
+        if subset is None:  # more files than generated: copy the files under new names
+            subset = []
+            for j in range(k):
+                p = workdir / f"memcopy-{j:05d}.tfrecord"
+                if not p.exists():
+                    shutil.copy(files[j % len(files)], p)
+                subset.append(p)
+        rss, secs = _peak_rss_convert(subset, tmp / f"mem{k}")
+        mem.append({"files": k, "peak_rss_mb": rss, "seconds": secs})
+
+    info = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
+            "python": platform.python_version(), "scenarios": n, "files": len(files),
+            "raw_mb": round(mb, 1), "mean_scenario_kb": round(raw_bytes / n / 1e3, 1), "generate_s": round(gen_s, 1)}
+    print(f"# WOMD conversion benchmark: {info}")
+    print(f"{'step':48s} {'seconds':>8s} {'MB/s':>8s} {'scen/s':>8s}  note")
+    for r in rows:
+        print(f"{r['step']:48s} {r['seconds']:8.3f} {r['MB_per_s']:8.1f} {r['scenarios_per_s']:8.1f}  {r['note']}")
+    print(f"\nshards: {size['shard_bytes']:,} bytes for {size['samples']} samples = "
+          f"{size['bytes_per_sample'] / 1e3:.1f} kB/sample; shard/raw = {size['shard_to_raw']:.3f}")
+    print("peak RSS of a fresh conversion process:")
+    for m in mem:
+        print(f"  {m['files']} file(s): {m['peak_rss_mb']:.0f} MB ({m['seconds']:.1f} s)")
+    if args.json:
+        args.json.write_text(json.dumps({"info": info, "rows": rows, "size": size, "memory": mem}, indent=2))
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

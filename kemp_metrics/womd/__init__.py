@@ -1,0 +1,35 @@
+"""WOMD motion metrics (minADE, minFDE, miss rate, overlap rate, mAP, soft mAP) with official parity.
+
+See docs/metrics.md. The public API lives in `metrics.py`; `reference.py` is the plain-numpy oracle.
+"""
+
+from kemp_metrics.womd.config import MotionMetricsConfig, StepConfig
+from kemp_metrics.womd.metrics import (
+    BreakdownMetrics,
+    GroundTruth,
+    MotionMetricsResult,
+    PerObjectMetrics,
+    Predictions,
+    ScenarioInput,
+    compute_motion_metrics,
+    compute_per_object,
+    pool_scenarios,
+)
+from kemp_metrics.womd.trajectory_type import TrajectoryType, classify_track, classify_tracks
+
+__all__ = [
+    "BreakdownMetrics",
+    "GroundTruth",
+    "MotionMetricsConfig",
+    "MotionMetricsResult",
+    "PerObjectMetrics",
+    "Predictions",
+    "ScenarioInput",
+    "StepConfig",
+    "TrajectoryType",
+    "classify_track",
+    "classify_tracks",
+    "compute_motion_metrics",
+    "compute_per_object",
+    "pool_scenarios",
+]
