@@ -74,10 +74,12 @@ def _naive_extract(msg) -> dict:  # noqa: ANN001 - the common pure-Python approa
 
 def _peak_rss_convert(files: list[Path], out: Path) -> tuple[float, float]:
     """Run a conversion in a fresh process; return (peak RSS MB, seconds)."""
+    # VmHWM of the new process image: ru_maxrss would include the parent's RSS inherited through fork.
     code = (
-        "import resource, sys, time; from kemp_data.womd import convert_womd; t=time.perf_counter(); "
-        f"convert_womd({[str(f) for f in files]!r}, {str(out)!r}, overwrite=True); "
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, time.perf_counter() - t)"
+        "import time; from kemp_data.womd import convert_womd; t=time.perf_counter(); "
+        f"convert_womd({[str(f) for f in files]!r}, {str(out)!r}, overwrite=True); dt=time.perf_counter()-t; "
+        "hwm=[ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0].split()[1]; "
+        "print(int(hwm) / 1024, dt)"
     )
     res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     rss, secs = res.stdout.split()
@@ -125,6 +127,7 @@ def main() -> int:
     row("protobuf decode -> Scene", _timeit(lambda: [decode_scenario(p, "protobuf") for p in payloads], repeat=1))
 
     out = tmp / "shards"
+    convert_womd(files[:1], tmp / "warmup", overwrite=True)  # load the numba caches outside the timings
     results = {}
     for decoder in ("numba", "protobuf"):
         t = time.perf_counter()

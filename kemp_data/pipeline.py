@@ -23,7 +23,8 @@ from kemp_data.io.tfrecord import ReadStats
 from kemp_data.scene import Scene
 from kemp_data.shards.reader import MANIFEST
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, columns
-from kemp_data.shards.writer import EXTENSION, FORMATS, ShardWriter, sha256_file, shard_name
+from kemp_data.shards.tracks import ScenarioTracks, TracksWriter, tracks_name
+from kemp_data.shards.writer import EXTENSION, FORMATS, ShardWriter, crc32c_file, shard_name
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
 
@@ -36,7 +37,7 @@ class ConversionError(RuntimeError):
 class SourceResult:
     path: str
     bytes: int
-    sha256: str
+    crc32c: str
     records: int
     skipped_records: int
     scenarios: int
@@ -44,7 +45,10 @@ class SourceResult:
     skipped_targets: int
     shard: str
     shard_bytes: int
-    shard_sha256: str
+    shard_crc32c: str
+    tracks_file: str
+    tracks_bytes: int
+    tracks_crc32c: str
 
 
 @dataclass
@@ -65,7 +69,7 @@ class ConversionSummary:
 
     @property
     def bytes_written(self) -> int:
-        return sum(s.shard_bytes for s in self.sources)
+        return sum(s.shard_bytes + s.tracks_bytes for s in self.sources)
 
     @property
     def bytes_read(self) -> int:
@@ -158,12 +162,14 @@ def convert(
     try:
         for i, path in enumerate(files):
             name = shard_name(i, len(files), fmt)
+            tname = tracks_name(name)
             stats = ReadStats()
             scenarios = samples = skipped_targets = 0
-            with ShardWriter(staging / name, config, fmt) as writer:
+            with ShardWriter(staging / name, config, fmt) as writer, TracksWriter(staging / tname) as twriter:
                 for scene in reader(path, stats):
                     batch, skipped = vectorize_scene(scene, config)
                     writer.write(batch)
+                    twriter.write(ScenarioTracks.from_scene(scene))
                     scenarios += 1
                     samples += len(batch["track_id"])
                     skipped_targets += skipped
@@ -172,10 +178,11 @@ def convert(
             done_bytes += path.stat().st_size
             done_scenarios += scenarios
             summary.sources.append(SourceResult(
-                path=str(path), bytes=path.stat().st_size, sha256=stats.sha256, records=stats.records,
+                path=str(path), bytes=path.stat().st_size, crc32c=stats.crc32c, records=stats.records,
                 skipped_records=stats.skipped, scenarios=scenarios, samples=samples,
                 skipped_targets=skipped_targets, shard=name, shard_bytes=(staging / name).stat().st_size,
-                shard_sha256=sha256_file(staging / name),
+                shard_crc32c=crc32c_file(staging / name), tracks_file=tname,
+                tracks_bytes=(staging / tname).stat().st_size, tracks_crc32c=crc32c_file(staging / tname),
             ))
         summary.seconds = time.perf_counter() - t0
         _commit(out, staging, summary, config, extra_manifest or {})
@@ -195,11 +202,12 @@ def _commit(out: Path, staging: Path, summary: ConversionSummary, config: Vector
     old_manifest = out / MANIFEST
     if old_manifest.exists():
         old_manifest.unlink()  # from here the folder is visibly incomplete until the new manifest lands
-    for ext in EXTENSION.values():
-        for old in out.glob(f"part-*-of-*{ext}"):
+    for pattern in [f"part-*-of-*{ext}" for ext in EXTENSION.values()] + ["tracks-*-of-*.parquet"]:
+        for old in out.glob(pattern):
             old.unlink()
     for src in summary.sources:
         os.replace(staging / src.shard, out / src.shard)
+        os.replace(staging / src.tracks_file, out / src.tracks_file)
     os.replace(staging / MANIFEST, out / MANIFEST)
     staging.rmdir()
 
@@ -213,10 +221,11 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
         "format": summary.format,
         "config": config.to_dict(),
         "columns": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in columns(config).items()},
-        "sources": [{"path": s.path, "bytes": s.bytes, "sha256": s.sha256, "records": s.records,
+        "sources": [{"path": s.path, "bytes": s.bytes, "crc32c": s.crc32c, "records": s.records,
                      "skipped_records": s.skipped_records} for s in summary.sources],
         "shards": [{"file": s.shard, "source": i, "scenarios": s.scenarios, "samples": s.samples,
-                    "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "sha256": s.shard_sha256}
+                    "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,
+                    "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c}
                    for i, s in enumerate(summary.sources)],
         "totals": {"scenarios": summary.scenarios, "samples": summary.samples,
                    "bytes_written": summary.bytes_written, "bytes_read": summary.bytes_read},

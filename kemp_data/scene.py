@@ -177,9 +177,12 @@ class Tracks:
         _check(len(np.unique(self.ids)) == a, where, "track ids are not unique")
         _check(bool(np.all((self.object_type >= 0) & (self.object_type <= 4))), where, "unknown object type code")
         for name, arr in (("position", self.position), ("heading", self.heading), ("velocity", self.velocity)):
-            bad = ~np.isfinite(arr[self.valid])
+            finite = np.isfinite(arr)
+            if finite.all():  # the common case, checked without masking
+                continue
+            bad = ~(finite.all(axis=-1) if arr.ndim == 3 else finite) & self.valid
             if bad.any():
-                ti, si = np.argwhere(self.valid)[np.argwhere(bad.reshape(len(bad), -1).any(axis=-1))[0, 0]]
+                ti, si = np.argwhere(bad)[0]
                 raise SceneError(f"{where}: track id {self.ids[ti]} has a non-finite {name} at valid step {si}")
 
 
@@ -235,8 +238,8 @@ class MapFeatures:
         _check(self.point_offsets[0] == 0 and int(self.point_offsets[-1]) == len(self.points), where,
                "map point offsets do not match the points")
         _check(bool(np.all(np.diff(self.point_offsets) >= 0)), where, "map point offsets not monotone")
-        _check(bool(np.all(np.isin(self.kind, [int(k) for k in MapKind]))), where, "unknown map kind code")
-        _check(bool(np.all(np.isin(self.polyline_type, [int(k) for k in PolylineType]))), where,
+        _check(bool(np.all((self.kind >= min(MapKind)) & (self.kind <= max(MapKind)))), where, "unknown map kind code")
+        _check(bool(np.all((self.polyline_type >= 0) & (self.polyline_type <= max(PolylineType)))), where,
                "unknown map polyline type code")
         if not np.all(np.isfinite(self.points)):
             i = int(np.searchsorted(self.point_offsets, np.argwhere(~np.isfinite(self.points))[0, 0], "right") - 1)

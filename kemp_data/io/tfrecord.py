@@ -7,7 +7,6 @@ little-endian. Nothing here knows what the payload is.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import struct
 from collections.abc import Iterable, Iterator
@@ -51,17 +50,18 @@ class ReadStats:
     records: int = 0
     skipped: int = 0  # corrupt records skipped (only with skip_corrupt)
     bytes_read: int = 0
-    sha256: str = ""  # of the whole file, filled when the file has been read to its end
+    crc32c: str = ""  # CRC-32C of the whole file (hex), filled when the file has been read to its end
 
 
-class _HashingStream:
-    """Reads a binary file forward only, hashing every byte once, with a small look-ahead buffer."""
+class _ChecksumStream:
+    """Reads a binary file forward only, with a look-ahead buffer, and checksums every byte exactly once."""
 
     def __init__(self, f: BinaryIO) -> None:
         self._f = f
         self._buf = bytearray()
-        self._pos = 0  # file offset of self._buf[0]
-        self._hash = hashlib.sha256()
+        self._start = 0  # read position inside self._buf
+        self._pos = 0  # file offset of self._buf[self._start]
+        self._crc = google_crc32c.Checksum()
         self._eof = False
 
     @property
@@ -69,39 +69,43 @@ class _HashingStream:
         return self._pos
 
     def _fill(self, n: int) -> None:
+        if len(self._buf) - self._start >= n or self._eof:
+            return
+        del self._buf[: self._start]  # compact only when more bytes are needed
+        self._start = 0
         while len(self._buf) < n and not self._eof:
             chunk = self._f.read(max(_CHUNK, n - len(self._buf)))
             if not chunk:
                 self._eof = True
                 break
-            self._hash.update(chunk)
+            self._crc.update(chunk)
             self._buf += chunk
 
     def peek(self, n: int) -> bytes:
         self._fill(n)
-        return bytes(self._buf[:n])
+        return bytes(self._buf[self._start : self._start + n])
 
     def take(self, n: int) -> bytes:
-        self._fill(n)
-        out = bytes(self._buf[:n])
-        del self._buf[:n]
+        out = self.peek(n)
+        self._start += len(out)
         self._pos += len(out)
         return out
 
     def advance(self, n: int) -> None:
         self._fill(n)
-        n = min(n, len(self._buf))
-        del self._buf[:n]
+        n = min(n, len(self._buf) - self._start)
+        self._start += n
         self._pos += n
 
     def at_end(self) -> bool:
         self._fill(1)
-        return not self._buf
+        return len(self._buf) - self._start == 0
 
     def hexdigest(self) -> str:
+        """CRC-32C of the whole file (reads what is left)."""
         while not self._eof:
-            self._fill(len(self._buf) + _CHUNK)
-        return self._hash.hexdigest()
+            self._fill(len(self._buf) - self._start + _CHUNK)
+        return self._crc.hexdigest().decode()
 
 
 def read_tfrecord(
@@ -120,7 +124,7 @@ def read_tfrecord(
     path = Path(path)
     stats = stats if stats is not None else ReadStats()
     with open(path, "rb") as f:
-        s = _HashingStream(f)
+        s = _ChecksumStream(f)
         index = 0
         while not s.at_end():
             offset = s.offset
@@ -159,10 +163,10 @@ def read_tfrecord(
             yield Record(index=index, offset=offset, payload=payload)
             index += 1
         stats.bytes_read = s.offset
-        stats.sha256 = s.hexdigest()
+        stats.crc32c = s.hexdigest()
 
 
-def _resync(s: _HashingStream) -> None:
+def _resync(s: _ChecksumStream) -> None:
     """Advance byte by byte until a 12-byte window is a valid record header, or to the end of the file."""
     s.advance(1)
     while True:

@@ -3,12 +3,12 @@ and renamed only when complete, so a crash never leaves a file that looks done."
 
 from __future__ import annotations
 
-import hashlib
 import io
 import os
 import zipfile
 from pathlib import Path
 
+import google_crc32c
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -40,18 +40,19 @@ def to_arrow(batch: dict[str, np.ndarray], schema: pa.Schema) -> pa.RecordBatch:
     return pa.RecordBatch.from_arrays(arrays, schema=schema)
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
+def crc32c_file(path: Path) -> str:
+    """CRC-32C of a file as 8 hex digits (the checksum kept in manifests; hardware-accelerated)."""
+    c = google_crc32c.Checksum()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+            c.update(chunk)
+    return c.hexdigest().decode()
 
 
 class ShardWriter:
     """Writes one shard. Use as a context manager: the file appears under its final name only on success."""
 
-    def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 512,
+    def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
                  compression_level: int = 3) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"unknown shard format {fmt!r} (choose from {', '.join(FORMATS)})")

@@ -8,11 +8,16 @@ from kemp_data._numba import njit
 
 
 @njit
+def _wrap(i, n):
+    """i mod n for 0 <= i <= n (a polygon's closing point), without an integer division."""
+    return i if i < n else i - n
+
+
+@njit
 def _run_length(points, s, n, closed):
     """Points to walk for a feature: a polygon not already closed gets its first point again at the end."""
     if closed and n >= 3:
-        a, b = points[s], points[s + n - 1]
-        if a[0] != b[0] or a[1] != b[1]:
+        if points[s, 0] != points[s + n - 1, 0] or points[s, 1] != points[s + n - 1, 1]:
             return n + 1
     return n
 
@@ -32,9 +37,9 @@ def count_segments(point_offsets, points, closed, break_distance, points_per_seg
         for i in range(1, m + 1):
             brk = i == m
             if not brk:
-                a = points[s + (i - 1) % n]
-                b = points[s + i % n]
-                brk = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 > break_distance * break_distance
+                a, b = s + _wrap(i - 1, n), s + _wrap(i, n)  # (scalar indexing: row views would allocate)
+                brk = ((points[a, 0] - points[b, 0]) ** 2 + (points[a, 1] - points[b, 1]) ** 2
+                       > break_distance * break_distance)
             if brk:
                 length = i - run_start
                 total += 1 if length <= points_per_segment else (length - 2) // step + 1
@@ -67,9 +72,9 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
         for i in range(1, m + 1):
             brk = i == m
             if not brk:
-                a = points[s + (i - 1) % n]
-                b = points[s + i % n]
-                brk = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 > break_distance * break_distance
+                a, b = s + _wrap(i - 1, n), s + _wrap(i, n)  # (scalar indexing: row views would allocate)
+                brk = ((points[a, 0] - points[b, 0]) ** 2 + (points[a, 1] - points[b, 1]) ** 2
+                       > break_distance * break_distance)
             if not brk:
                 continue
             length = i - run_start
@@ -77,18 +82,18 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
             while True:
                 c1 = min(c0 + points_per_segment, i)
                 for j in range(c0, c1):
-                    p = points[s + j % n]
+                    p = s + _wrap(j, n)
                     q = j - c0
-                    seg_xy[k, q, 0] = p[0]
-                    seg_xy[k, q, 1] = p[1]
+                    seg_xy[k, q, 0] = points[p, 0]
+                    seg_xy[k, q, 1] = points[p, 1]
                     seg_valid[k, q] = True
                     # direction: from the previous run point, or to the next for the run's first point
                     if j > run_start:
-                        o = points[s + (j - 1) % n]
-                        dx, dy = p[0] - o[0], p[1] - o[1]
+                        o = s + _wrap(j - 1, n)
+                        dx, dy = points[p, 0] - points[o, 0], points[p, 1] - points[o, 1]
                     elif length > 1:
-                        o = points[s + (j + 1) % n]
-                        dx, dy = o[0] - p[0], o[1] - p[1]
+                        o = s + _wrap(j + 1, n)
+                        dx, dy = points[o, 0] - points[p, 0], points[o, 1] - points[p, 1]
                     else:
                         dx, dy = 0.0, 0.0
                     norm = np.sqrt(dx * dx + dy * dy)

@@ -80,29 +80,27 @@ def select_targets(scene: Scene, config: VectorizeConfig) -> tuple[np.ndarray, i
 
 
 def vectorize_scene(scene: Scene, config: VectorizeConfig) -> tuple[dict[str, np.ndarray], int]:
-    """All samples of one scene as column arrays with a leading sample axis, and the skipped-target count.
+    """All samples of one scene as column arrays with a leading sample axis K, and the skipped-target count.
 
-    Column names, dtypes and shapes are those of `kemp_data.shards.schema.columns(config)`.
+    Column names, dtypes and shapes are those of `kemp_data.shards.schema.columns(config)`. Every target of
+    the scene is processed at once (arrays carry the K axis), so the cost per sample is a few numpy calls.
     """
-    targets, skipped = select_targets(scene, config)
-    segments = MapSegments.from_scene(scene, config.points_per_polyline, config.break_distance_m)
-    rows = [_sample(scene, int(t), segments, config) for t in targets]
     from kemp_data.shards.schema import columns
 
+    targets, skipped = select_targets(scene, config)
     spec = columns(config)
-    out = {}
-    for name, (dtype, shape) in spec.items():
-        if rows:
-            out[name] = np.stack([r[name] for r in rows]).astype(dtype, copy=False)
-        else:
-            out[name] = np.zeros((0, *shape), dtype)
-    return out, skipped
+    if len(targets) == 0:
+        return {name: np.zeros((0, *shape), dtype) for name, (dtype, shape) in spec.items()}, skipped
+    segments = MapSegments.from_scene(scene, config.points_per_polyline, config.break_distance_m)
+    out = _samples(scene, targets, segments, config)
+    return {name: np.ascontiguousarray(out[name], dtype=dtype) for name, (dtype, _) in spec.items()}, skipped
 
 
 def _pad(a: np.ndarray, n: int, fill: int = 0) -> np.ndarray:
-    """Pad (or keep) the leading axis of `a` to length n."""
-    out = np.full((n, *a.shape[1:]), fill, a.dtype)
-    out[: len(a)] = a[:n]
+    """Pad (or cut) axis 1 of `a` (K, n0, ...) to length n."""
+    out = np.full((a.shape[0], n, *a.shape[2:]), fill, a.dtype)
+    m = min(n, a.shape[1])
+    out[:, :m] = a[:, :m]
     return out
 
 
@@ -113,67 +111,110 @@ def _window(scene: Scene, start: int, length: int) -> tuple[np.ndarray, np.ndarr
     return np.clip(steps, 0, scene.tracks.num_steps - 1), exists
 
 
-def _sample(scene: Scene, t: int, segments: MapSegments, cfg: VectorizeConfig) -> dict[str, np.ndarray]:
+def _nearest(d: np.ndarray, k: int) -> np.ndarray:
+    """(K, S) distances → (K, min(k, S)) column indices of the k smallest per row, by (distance, index).
+
+    A partial selection, then a sort of only the selected: the full sort of S ~ 1,500 map segments per
+    target is the costliest step otherwise. Ties at the cut keep the lowest indices, as a stable sort would.
+    """
+    s_count = d.shape[1]
+    if k >= s_count:
+        return np.argsort(d, axis=1, kind="stable")
+    out = np.empty((d.shape[0], k), np.int64)
+    for r, row in enumerate(d):
+        kth = np.partition(row, k - 1)[k - 1]
+        less = np.flatnonzero(row < kth)
+        idx = np.concatenate([less, np.flatnonzero(row == kth)[: k - len(less)]])
+        out[r] = idx[np.lexsort((idx, row[idx]))]
+    return out
+
+
+def _frame(xy: np.ndarray, origin: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """(K, ..., 2) world points → each target's frame; origin (K, 2), heading (K,)."""
+    extra = (1,) * (xy.ndim - 2)
+    o = origin.reshape(len(origin), *extra, 2)
+    c = np.cos(heading).reshape(-1, *extra)
+    s = np.sin(heading).reshape(-1, *extra)
+    dx, dy = xy[..., 0] - o[..., 0], xy[..., 1] - o[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
+
+
+def _rot(v: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """(K, ..., 2) vectors rotated into each target's frame."""
+    extra = (1,) * (v.ndim - 2)
+    c = np.cos(heading).reshape(-1, *extra)
+    s = np.sin(heading).reshape(-1, *extra)
+    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def _samples(scene: Scene, t: np.ndarray, segments: MapSegments, cfg: VectorizeConfig) -> dict[str, np.ndarray]:
     tr = scene.tracks
     cur = scene.current_index
-    origin = tr.position[t, cur, :2].copy()
-    heading = float(tr.heading[t, cur])
+    k = len(t)
+    origin = tr.position[t, cur, :2]  # (K, 2)
+    heading = tr.heading[t, cur].astype(np.float64)  # (K,)
     out: dict[str, np.ndarray] = {}
 
-    out["scenario_id"] = np.array(scene.scenario_id)
-    out["track_id"] = np.array(tr.ids[t], np.int64)
-    out["track_index"] = np.array(t, np.int32)
-    out["object_type"] = np.array(tr.object_type[t], np.int8)
-    hit = np.flatnonzero(scene.tracks_to_predict == t)
-    out["difficulty"] = np.array(scene.predict_difficulty[hit[0]] if len(hit) else 0, np.int8)
-    out["is_sdc"] = np.array(t == scene.sdc_index)
-    out["origin_x"] = np.array(origin[0])
-    out["origin_y"] = np.array(origin[1])
-    out["origin_heading"] = np.array(heading)
+    out["scenario_id"] = np.full(k, scene.scenario_id)
+    out["track_id"] = tr.ids[t]
+    out["track_index"] = t
+    out["object_type"] = tr.object_type[t]
+    difficulty = np.zeros(tr.num_tracks, np.int8)
+    difficulty[scene.tracks_to_predict] = scene.predict_difficulty
+    out["difficulty"] = difficulty[t]
+    out["is_sdc"] = t == scene.sdc_index
+    out["origin_x"] = origin[:, 0]
+    out["origin_y"] = origin[:, 1]
+    out["origin_heading"] = heading
 
-    def states(track_idx: np.ndarray | int, steps: np.ndarray, exists: np.ndarray, prefix: str) -> None:
-        valid = tr.valid[track_idx][..., steps] & exists
-        xy = to_agent_frame(tr.position[track_idx][..., steps, :2], origin, heading)
-        out[f"{prefix}_xy"] = np.where(valid[..., None], xy, 0.0)
-        out[f"{prefix}_heading"] = np.where(valid, wrap_angle(tr.heading[track_idx][..., steps] - heading), 0.0)
-        out[f"{prefix}_vel"] = np.where(valid[..., None], _rotate(tr.velocity[track_idx][..., steps, :], heading), 0.0)
+    def states(idx: np.ndarray, steps: np.ndarray, exists: np.ndarray, prefix: str, size: bool) -> None:
+        """idx (K,) or (K, N) track indices; -1 is padding."""
+        pad = idx < 0
+        j = np.where(pad, 0, idx)
+        valid = tr.valid[j][..., steps] & exists & ~pad[..., None]
+        v2 = valid[..., None]
+        out[f"{prefix}_xy"] = np.where(v2, _frame(tr.position[j][..., steps, :2], origin, heading), 0.0)
+        h = tr.heading[j][..., steps] - heading.reshape(-1, *(1,) * (valid.ndim - 1))
+        out[f"{prefix}_heading"] = np.where(valid, wrap_angle(h), 0.0)
+        out[f"{prefix}_vel"] = np.where(v2, _rot(tr.velocity[j][..., steps, :], heading), 0.0)
         out[f"{prefix}_valid"] = valid
+        if size:
+            out[f"{prefix}_size"] = np.where(v2, tr.size[j][..., steps, :2], 0.0)
 
     hsteps, hexists = _window(scene, cur - cfg.num_history + 1, cfg.num_history)
     fsteps, fexists = _window(scene, cur + 1, cfg.num_future)
-    states(t, hsteps, hexists, "hist")
-    out["hist_size"] = np.where(out["hist_valid"][:, None], tr.size[t][hsteps, :2], 0.0)
-    states(t, fsteps, fexists, "fut")
+    states(t, hsteps, hexists, "hist", size=True)
+    states(t, fsteps, fexists, "fut", size=False)
 
     # Neighbours: other agents seen during the history, nearest (at their last seen history position) first.
     hvalid = tr.valid[:, hsteps] & hexists
-    seen = hvalid.any(axis=1)
-    seen[t] = False
-    cand = np.flatnonzero(seen)
-    last = hvalid[cand].shape[1] - 1 - np.argmax(hvalid[cand][:, ::-1], axis=1)
-    last_xy = tr.position[cand, hsteps[last], :2]
-    dist = np.hypot(*(last_xy - origin).T)
-    order = cand[np.lexsort((cand, dist))][: cfg.max_neighbors]
-    states(order, hsteps, hexists, "nbr")
-    out["nbr_size"] = np.where(out["nbr_valid"][..., None], tr.size[order][:, hsteps, :2], 0.0)
-    for key in ("nbr_xy", "nbr_heading", "nbr_vel", "nbr_valid", "nbr_size"):
-        out[key] = _pad(out[key], cfg.max_neighbors)
-    out["nbr_track_id"] = _pad(tr.ids[order], cfg.max_neighbors, -1)
-    out["nbr_type"] = _pad(tr.object_type[order], cfg.max_neighbors)
+    cand = np.flatnonzero(hvalid.any(axis=1))
+    last = hvalid.shape[1] - 1 - np.argmax(hvalid[cand][:, ::-1], axis=1)
+    last_xy = tr.position[cand, hsteps[last], :2]  # (C, 2)
+    dist = np.hypot(last_xy[None, :, 0] - origin[:, None, 0], last_xy[None, :, 1] - origin[:, None, 1])
+    dist[cand[None, :] == t[:, None]] = np.inf  # never a target's own neighbour
+    n_cap = cfg.max_neighbors
+    order = _nearest(dist, n_cap)  # ties: lower track index first
+    nbr = np.where(np.take_along_axis(dist, order, axis=1) < np.inf, cand[order], -1)
+    nbr = _pad(nbr, n_cap, -1)
+    states(nbr, hsteps, hexists, "nbr", size=True)
+    out["nbr_track_id"] = np.where(nbr >= 0, tr.ids[np.maximum(nbr, 0)], -1)
+    out["nbr_type"] = np.where(nbr >= 0, tr.object_type[np.maximum(nbr, 0)], 0)
 
-    # Map: the nearest segments to a query point ahead of the agent, by their closest valid point.
-    q = to_world_frame(np.asarray(cfg.map_center_offset_m), origin, heading)
+    # Map: the segments nearest to a query point ahead of each agent, by their closest valid point.
     m_cap = cfg.max_polylines
-    if len(segments.valid):
-        dmin = _kernels.segment_distances(segments.xy, segments.valid, float(q[0]), float(q[1]))
-        k = min(m_cap, len(dmin))
-        part = np.argpartition(dmin, k - 1)[:k] if k < len(dmin) else np.arange(len(dmin))
-        chosen = part[np.lexsort((part, dmin[part]))]
+    off = np.asarray(cfg.map_center_offset_m)
+    q = origin + np.stack([np.cos(heading) * off[0] - np.sin(heading) * off[1],
+                           np.sin(heading) * off[0] + np.cos(heading) * off[1]], axis=-1)
+    s_count = len(segments.valid)
+    if s_count:
+        d = np.stack([_kernels.segment_distances(segments.xy, segments.valid, float(x), float(y)) for x, y in q])
+        chosen = _nearest(d, m_cap)  # (K, min(M, S))
     else:
-        chosen = np.zeros(0, np.int64)
+        chosen = np.zeros((k, 0), np.int64)
     sv = segments.valid[chosen]
-    out["map_xy"] = _pad(np.where(sv[..., None], to_agent_frame(segments.xy[chosen], origin, heading), 0.0), m_cap)
-    out["map_dir"] = _pad(_rotate(segments.direction[chosen], heading), m_cap)
+    out["map_xy"] = _pad(np.where(sv[..., None], _frame(segments.xy[chosen], origin, heading), 0.0), m_cap)
+    out["map_dir"] = _pad(_rot(segments.direction[chosen], heading), m_cap)
     out["map_valid"] = _pad(sv, m_cap)
     fi = segments.feature_index[chosen]
     out["map_type"] = _pad(scene.map.polyline_type[fi], m_cap)
@@ -183,28 +224,22 @@ def _sample(scene: Scene, t: int, segments: MapSegments, cfg: VectorizeConfig) -
     sig = scene.signals
     first = cur - cfg.num_history + 1
     obs = np.flatnonzero((sig.step >= first) & (sig.step <= cur))
-    lanes = np.unique(sig.lane_id[obs])
-    l_cap = cfg.max_signals
-    tl_state = np.zeros((l_cap, cfg.num_history), np.int8)
-    tl_valid = np.zeros((l_cap, cfg.num_history), np.bool_)
-    tl_xy = np.zeros((l_cap, 2))
-    tl_lane = np.full(l_cap, -1, np.int64)
-    if len(lanes) and l_cap:
-        last_obs = {int(sig.lane_id[i]): i for i in obs}  # the latest observation gives the stop point
-        stops = np.array([sig.stop_point[last_obs[int(ln)], :2] for ln in lanes])
-        pick = np.lexsort((lanes, np.hypot(*(stops - origin).T)))[:l_cap]
-        tl_lane[: len(pick)] = lanes[pick]
-        tl_xy[: len(pick)] = to_agent_frame(stops[pick], origin, heading)
-        row_of = {int(lanes[j]): r for r, j in enumerate(pick)}
-        for i in obs:
-            r = row_of.get(int(sig.lane_id[i]))
-            if r is not None:
-                tl_state[r, sig.step[i] - first] = sig.state[i]
-                tl_valid[r, sig.step[i] - first] = True
-    out["tl_lane_id"] = tl_lane
-    out["tl_state"] = tl_state
-    out["tl_valid"] = tl_valid
-    out["tl_stop_xy"] = tl_xy
+    lanes, lane_of_obs = np.unique(sig.lane_id[obs], return_inverse=True)
+    l_cap, h = cfg.max_signals, cfg.num_history
+    u = len(lanes)
+    state_u = np.zeros((u, h), np.int8)
+    valid_u = np.zeros((u, h), np.bool_)
+    stop_u = np.zeros((u, 2))
+    col = sig.step[obs] - first
+    state_u[lane_of_obs, col] = sig.state[obs]
+    valid_u[lane_of_obs, col] = True
+    stop_u[lane_of_obs] = sig.stop_point[obs, :2]  # observations are in step order: the latest one wins
+    d = np.hypot(stop_u[None, :, 0] - origin[:, None, 0], stop_u[None, :, 1] - origin[:, None, 1])
+    pick = _nearest(d, l_cap)  # (K, min(L, U)); lanes are sorted by id
+    out["tl_lane_id"] = _pad(lanes[pick], l_cap, -1)
+    out["tl_state"] = _pad(state_u[pick], l_cap)
+    out["tl_valid"] = _pad(valid_u[pick], l_cap)
+    out["tl_stop_xy"] = _pad(_frame(stop_u[pick], origin, heading), l_cap)
     return out
 
 

@@ -116,16 +116,9 @@ def _count_varints(buf, pos, end):
     return n
 
 
-@njit(inline="always")  # hot: called per map point; a real call costs more than its body
+@njit
 def _map_point(buf, pos, end, out, row, scr):
     """Merge a MapPoint into out[row] (fields absent in the bytes keep their value)."""
-    if end - pos == 27 and buf[pos] == 0x09 and buf[pos + 9] == 0x11 and buf[pos + 18] == 0x19:
-        # fast path: x, y, z all present, in field order (how WOMD files are written)
-        if row >= 0:
-            out[row, 0] = _f64(buf, pos + 1, end, scr)[0]
-            out[row, 1] = _f64(buf, pos + 10, end, scr)[0]
-            out[row, 2] = _f64(buf, pos + 19, end, scr)[0]
-        return
     while pos < end:
         tag, pos = _varint(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
@@ -161,25 +154,23 @@ def _int64s(buf, pos, end, wt, fill, cnt, ci, out):
     return e, k
 
 
-@njit(inline="always")  # hot: called per object state
+@njit
+def _state_layout(buf, pos):
+    """True if the 59 bytes at pos are tags 2..11 in order with one value each (the usual encoding)."""
+    return ((buf[pos] == 0x11) & (buf[pos + 9] == 0x19) & (buf[pos + 18] == 0x21) & (buf[pos + 27] == 0x2D)
+            & (buf[pos + 32] == 0x35) & (buf[pos + 37] == 0x3D) & (buf[pos + 42] == 0x45)
+            & (buf[pos + 47] == 0x4D) & (buf[pos + 52] == 0x55) & (buf[pos + 57] == 0x58) & (buf[pos + 58] < 0x80))
+
+
+@njit
 def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
+    """General ObjectState decoding (any field order, missing or repeated fields)."""
     if fill:
-        st_f64[row, :] = 0.0
-        st_f32[row, :] = 0.0
+        for k in range(3):
+            st_f64[row, k] = 0.0
+        for k in range(6):
+            st_f32[row, k] = 0.0
         st_valid[row] = False
-    if end - pos == 59 and buf[pos] == 0x11 and buf[pos + 27] == 0x2D and buf[pos + 57] == 0x58:
-        # fast path: every field present, in field order (a valid state as WOMD files write it)
-        ok = buf[pos + 9] == 0x19 and buf[pos + 18] == 0x21 and buf[pos + 58] < 0x80
-        for k in range(1, 6):
-            ok = ok and buf[pos + 27 + 5 * k] == 0x2D + 8 * k
-        if ok:
-            if fill:
-                for k in range(3):
-                    st_f64[row, k] = _f64(buf, pos + 1 + 9 * k, end, scr)[0]
-                for k in range(6):
-                    st_f32[row, k] = _f32(buf, pos + 28 + 5 * k, end, scr)[0]
-                st_valid[row] = buf[pos + 58] != 0
-            return
     while pos < end:
         tag, pos = _varint(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
@@ -205,7 +196,18 @@ def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
     k = 0
     while True:
         s3, e3 = _len(buf, p, e)
-        _object_state(buf, s3, e3, fill, row0 + k, st_f64, st_f32, st_valid, scr)
+        r = row0 + k
+        if not fill:
+            pass  # counting pass: only the lengths are walked
+        elif e3 - s3 == 59 and _state_layout(buf, s3):
+            # fast path, kept in this loop (numba inlining of the general decoder is slower than a call)
+            for j in range(3):
+                st_f64[r, j] = _f64(buf, s3 + 1 + 9 * j, e3, scr)[0]
+            for j in range(6):
+                st_f32[r, j] = _f32(buf, s3 + 28 + 5 * j, e3, scr)[0]
+            st_valid[r] = buf[s3 + 58] != 0
+        else:
+            _object_state(buf, s3, e3, fill, r, st_f64, st_f32, st_valid, scr)
         k += 1
         p = e3
         if p >= e or buf[p] != 0x1A:  # next field is not another state (field 3, length-delimited)
@@ -220,11 +222,18 @@ def _point_run(buf, q, e, tag, fill, row0, pts, scr):
     while True:
         s4, e4 = _len(buf, q, e)
         r = row0 + k
-        if fill:
+        if not fill:
+            pass  # counting pass
+        elif e4 - s4 == 27 and (buf[s4] == 0x09) & (buf[s4 + 9] == 0x11) & (buf[s4 + 18] == 0x19):
+            # fast path: x, y, z present once each, in field order (how WOMD files are written)
+            pts[r, 0] = _f64(buf, s4 + 1, e4, scr)[0]
+            pts[r, 1] = _f64(buf, s4 + 10, e4, scr)[0]
+            pts[r, 2] = _f64(buf, s4 + 19, e4, scr)[0]
+        else:
             pts[r, 0] = 0.0
             pts[r, 1] = 0.0
             pts[r, 2] = 0.0
-        _map_point(buf, s4, e4, pts, r if fill else -1, scr)
+            _map_point(buf, s4, e4, pts, r, scr)
         k += 1
         q = e4
         if q >= e or buf[q] != tag:
@@ -449,40 +458,42 @@ def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str |
     scr = _Scratch.make()
     cnt = np.zeros(12, np.int64)
     sc = np.zeros(6, np.int64)
-    # One pass into arrays sized by an upper bound (every message takes >= 2 bytes, every value >= 1):
-    # np.empty only commits the pages that are written, and the results are copied out at the end.
-    m = len(buf) // 2 + 1
-    v = len(buf) + 1
+    # Two passes: the first walks tags and lengths only, to size the arrays exactly; the second fills them.
     spec = {
-        "timestamps": (C_TS, (v,), np.float64),
-        "track_id": (C_TRK, (m,), np.int64),
-        "track_type": (C_TRK, (m,), np.int32),
-        "track_num_states": (C_TRK, (m,), np.int64),
-        "state_f64": (C_ST, (m, 3), np.float64),
-        "state_f32": (C_ST, (m, 6), np.float32),
-        "state_valid": (C_ST, (m,), np.bool_),
-        "objects_of_interest": (C_OOI, (v,), np.int64),
-        "tracks_to_predict": (C_TTP, (m, 2), np.int64),
-        "map_id": (C_MF, (m,), np.int64),
-        "map_kind": (C_MF, (m,), np.int32),
-        "map_subtype": (C_MF, (m,), np.int32),
-        "map_speed_limit": (C_MF, (m,), np.float64),
-        "map_num_points": (C_MF, (m,), np.int64),
-        "map_num_entry": (C_MF, (m,), np.int64),
-        "map_num_exit": (C_MF, (m,), np.int64),
-        "map_num_stop_lanes": (C_MF, (m,), np.int64),
-        "map_points": (C_PT, (m, 3), np.float64),
-        "entry_lanes": (C_ENTRY, (v,), np.int64),
-        "exit_lanes": (C_EXIT, (v,), np.int64),
-        "stop_sign_lanes": (C_SL, (v,), np.int64),
-        "dyn_num_lane_states": (C_DYN, (m,), np.int64),
-        "lane_state_lane": (C_LS, (m,), np.int64),
-        "lane_state_state": (C_LS, (m,), np.int32),
-        "lane_state_stop_point": (C_LS, (m, 3), np.float64),
+        "timestamps": (C_TS, (), np.float64),
+        "track_id": (C_TRK, (), np.int64),
+        "track_type": (C_TRK, (), np.int32),
+        "track_num_states": (C_TRK, (), np.int64),
+        "state_f64": (C_ST, (3,), np.float64),
+        "state_f32": (C_ST, (6,), np.float32),
+        "state_valid": (C_ST, (), np.bool_),
+        "objects_of_interest": (C_OOI, (), np.int64),
+        "tracks_to_predict": (C_TTP, (2,), np.int64),
+        "map_id": (C_MF, (), np.int64),
+        "map_kind": (C_MF, (), np.int32),
+        "map_subtype": (C_MF, (), np.int32),
+        "map_speed_limit": (C_MF, (), np.float64),
+        "map_num_points": (C_MF, (), np.int64),
+        "map_num_entry": (C_MF, (), np.int64),
+        "map_num_exit": (C_MF, (), np.int64),
+        "map_num_stop_lanes": (C_MF, (), np.int64),
+        "map_points": (C_PT, (3,), np.float64),
+        "entry_lanes": (C_ENTRY, (), np.int64),
+        "exit_lanes": (C_EXIT, (), np.int64),
+        "stop_sign_lanes": (C_SL, (), np.int64),
+        "dyn_num_lane_states": (C_DYN, (), np.int64),
+        "lane_state_lane": (C_LS, (), np.int64),
+        "lane_state_state": (C_LS, (), np.int32),
+        "lane_state_stop_point": (C_LS, (3,), np.float64),
     }
-    work = {k: np.empty(shape, dtype) for k, (_, shape, dtype) in spec.items()}
-    _decode(buf, scr, True, cnt, sc, *work.values())
-    out: dict[str, Any] = {k: work[k][: cnt[c]].copy() for k, (c, _, _) in spec.items()}
+    empty = [np.empty((0, *shape), dtype) for _, shape, dtype in spec.values()]
+    _decode(buf, scr, False, cnt, sc, *empty)
+    n = cnt.copy()
+    cnt[:] = 0
+    sc[:] = 0
+    # np.empty is safe: the decoder writes every field of every row (defaults included)
+    out: dict[str, Any] = {k: np.empty((n[c], *shape), dtype) for k, (c, shape, dtype) in spec.items()}
+    _decode(buf, scr, True, cnt, sc, *out.values())
     # objects_of_interest is int32 on the wire: protobuf keeps the low 32 bits of the varint, as for track ids.
     out["objects_of_interest"] = out["objects_of_interest"].astype(np.int32).astype(np.int64)
     out["scenario_id"] = bytes(payload[sc[S_ID_POS] : sc[S_ID_POS] + sc[S_ID_LEN]]).decode("utf-8", "replace")

@@ -52,6 +52,15 @@ def polyline_type(field_number: int, subtype: int) -> int:
     return int(_FIXED_TYPE[field_number])
 
 
+# Lookup tables over (oneof field number, type enum value), for whole arrays of features at once.
+_KIND_TABLE = np.zeros(11, np.int8)
+_PTYPE_TABLE = np.zeros((11, 9), np.int8)
+for _f, _k in _KIND_OF_FIELD.items():
+    _KIND_TABLE[_f] = int(_k)
+    for _s in range(9):
+        _PTYPE_TABLE[_f, _s] = polyline_type(_f, min(_s, {3: 3, 4: 8, 5: 2}.get(_f, 0)))
+
+
 def _ragged(counts: np.ndarray, values: np.ndarray) -> Ragged:
     offsets = np.zeros(len(counts) + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
@@ -102,11 +111,11 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
         npts = npts[keep]
     kinds_k = kinds[keep]
     subs = d["map_subtype"][keep]
-    ptypes = np.array([polyline_type(int(k), int(s)) for k, s in zip(kinds_k, subs, strict=True)], np.int8)
+    ptypes = _PTYPE_TABLE[kinds_k, np.clip(subs, 0, _PTYPE_TABLE.shape[1] - 1)]
     speed = d["map_speed_limit"][keep].astype(np.float32)
     mf = MapFeatures(
         ids=d["map_id"][keep],
-        kind=np.array([int(_KIND_OF_FIELD[int(k)]) for k in kinds_k], np.int8),
+        kind=_KIND_TABLE[kinds_k],
         polyline_type=ptypes,
         point_offsets=_ragged(npts, np.zeros(0)).offsets,
         points=np.ascontiguousarray(d["map_points"]),
