@@ -157,7 +157,7 @@ def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
         lists = {k: _lists(batch.column(k)) for k in ("track_id", "object_type", "states", "valid",
                                                      "tracks_to_predict", "difficulty")}
 
-        def row(name: str, i: int) -> np.ndarray:
+        def row(name: str, i: int, lists: dict[str, tuple[np.ndarray, np.ndarray]] = lists) -> np.ndarray:
             values, offsets = lists[name]
             return values[offsets[i] : offsets[i + 1]]
 
