@@ -49,6 +49,7 @@ class SourceResult:
     tracks_file: str
     tracks_bytes: int
     tracks_crc32c: str
+    payload_format: str = ""
 
 
 @dataclass
@@ -93,6 +94,10 @@ class ConversionSummary:
         ]
         if self.skipped_records:
             lines.append(f"  skipped {self.skipped_records} corrupt record(s) (--skip-corrupt)")
+        other = sorted({s.payload_format for s in self.sources if s.payload_format not in ("", "Scenario")})
+        for fmt in other:
+            n = sum(1 for s in self.sources if s.payload_format == fmt)
+            lines.append(f"  {n} input file(s) were in the {fmt} format and were converted from it")
         if self.skipped_targets:
             lines.append(f"  skipped {self.skipped_targets} target(s) not valid at the current step")
         return "\n".join(lines)
@@ -183,6 +188,7 @@ def convert(
                 skipped_targets=skipped_targets, shard=name, shard_bytes=(staging / name).stat().st_size,
                 shard_crc32c=crc32c_file(staging / name), tracks_file=tname,
                 tracks_bytes=(staging / tname).stat().st_size, tracks_crc32c=crc32c_file(staging / tname),
+                payload_format=stats.payload_format,
             ))
         summary.seconds = time.perf_counter() - t0
         _commit(out, staging, summary, config, extra_manifest or {})
@@ -222,7 +228,7 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
         "config": config.to_dict(),
         "columns": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in columns(config).items()},
         "sources": [{"path": s.path, "bytes": s.bytes, "crc32c": s.crc32c, "records": s.records,
-                     "skipped_records": s.skipped_records} for s in summary.sources],
+                     "skipped_records": s.skipped_records, "format": s.payload_format} for s in summary.sources],
         "shards": [{"file": s.shard, "source": i, "scenarios": s.scenarios, "samples": s.samples,
                     "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,
                     "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c}

@@ -51,6 +51,7 @@ class ReadStats:
     skipped: int = 0  # corrupt records skipped (only with skip_corrupt)
     bytes_read: int = 0
     crc32c: str = ""  # CRC-32C of the whole file (hex), filled when the file has been read to its end
+    payload_format: str = ""  # what the records hold, as the adapter that read them reports it
 
 
 class _ChecksumStream:

@@ -396,7 +396,8 @@ def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f
                     continue
                 if f2 != kind:  # a new oneof member replaces the previous one
                     kind = f2
-                    cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL] = pt0, en0, ex0, sl0
+                    if fill:  # the counting pass keeps the replaced member's rows: the fill pass writes them first
+                        cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL] = pt0, en0, ex0, sl0
                     single_pt = -1
                     sub = 0
                     speed = np.nan
@@ -458,7 +459,9 @@ def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str |
     scr = _Scratch.make()
     cnt = np.zeros(12, np.int64)
     sc = np.zeros(6, np.int64)
-    # Two passes: the first walks tags and lengths only, to size the arrays exactly; the second fills them.
+    # Two passes: the first walks tags and lengths only, to size the arrays; the second fills them. The sizes
+    # are upper bounds (a oneof member replaced by a later one is counted too, because the fill pass writes
+    # its rows before it is replaced); the arrays are cut to the rows kept.
     spec = {
         "timestamps": (C_TS, (), np.float64),
         "track_id": (C_TRK, (), np.int64),
@@ -494,6 +497,7 @@ def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str |
     # np.empty is safe: the decoder writes every field of every row (defaults included)
     out: dict[str, Any] = {k: np.empty((n[c], *shape), dtype) for k, (c, shape, dtype) in spec.items()}
     _decode(buf, scr, True, cnt, sc, *out.values())
+    out = {k: out[k][: cnt[c]] for k, (c, _, _) in spec.items()}
     # objects_of_interest is int32 on the wire: protobuf keeps the low 32 bits of the varint, as for track ids.
     out["objects_of_interest"] = out["objects_of_interest"].astype(np.int32).astype(np.int64)
     out["scenario_id"] = bytes(payload[sc[S_ID_POS] : sc[S_ID_POS] + sc[S_ID_LEN]]).decode("utf-8", "replace")

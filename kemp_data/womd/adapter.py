@@ -273,25 +273,29 @@ def read_womd_file(
 
     Framing errors raise `TFRecordError`; a record that is not a valid Scenario raises `WomdFormatError`
     naming the file, the record and its byte offset (with `skip_corrupt`, such records are skipped and
-    counted in `stats.skipped`). A file of the tf.Example release is reported as such.
+    counted in `stats.skipped`). Files of the tf.Example release are recognised and converted too
+    (`kemp_data.womd.tf_example`); `stats.payload_format` says which format a file held.
     """
     from google.protobuf.message import DecodeError
+
+    from kemp_data.womd.tf_example import scene_from_tf_example
 
     path = Path(path)
     stats = stats if stats is not None else ReadStats()
     for rec in read_tfrecord(path, skip_corrupt=skip_corrupt, stats=stats):
-        if looks_like_tf_example(rec.payload):
-            raise WomdFormatError(
-                f"{path}: record {rec.index} is a WOMD tf.Example (the tf_example/ release), not a Scenario "
-                f"proto; convert the scenario/ release files instead"
-            )
+        is_example = looks_like_tf_example(rec.payload)
+        fmt = "tf.Example" if is_example else "Scenario"
+        if stats.payload_format and stats.payload_format != fmt:
+            raise WomdFormatError(f"{path}: record {rec.index} is a {fmt} but earlier records are "
+                                  f"{stats.payload_format}s; a file holds one format")
+        stats.payload_format = fmt
         try:
-            scene = decode_scenario(rec.payload, decoder)
+            scene = scene_from_tf_example(rec.payload) if is_example else decode_scenario(rec.payload, decoder)
         except (ValueError, DecodeError, IndexError) as exc:
             if skip_corrupt:
                 stats.skipped += 1
                 continue
             raise WomdFormatError(
-                f"{path}: record {rec.index} at byte {rec.offset} is not a valid Scenario: {exc}"
+                f"{path}: record {rec.index} at byte {rec.offset} is not a valid {fmt}: {exc}"
             ) from exc
         yield SceneRecord(path, rec.index, rec.offset, len(rec.payload), scene)

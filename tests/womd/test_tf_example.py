@@ -1,0 +1,103 @@
+"""The tf.Example release: recognised per file and converted to the same Scene type.
+
+Expected values are read straight from the Example's feature lists (through the generic protobuf
+message, not through the converter), so the converter is checked against an independent reading.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kemp_data.io.tfrecord import ReadStats, read_tfrecord, write_tfrecord
+from kemp_data.scene import MapKind
+from kemp_data.shards.reader import read_all, read_manifest
+from kemp_data.vectorize.sample import to_world_frame
+from kemp_data.womd import WomdFormatError, convert_womd, read_womd_file
+from kemp_data.womd.proto import message_class
+from tests.conftest import REAL_EXAMPLE, REAL_SCENARIO, shared_file
+
+
+def _feature(ex, key):  # noqa: ANN001, ANN202
+    f = ex.features.feature[key]
+    return np.array(getattr(f, f.WhichOneof("kind")).value)
+
+
+@pytest.fixture(scope="module")
+def example_file():  # noqa: ANN201
+    return shared_file(REAL_EXAMPLE)
+
+
+@pytest.fixture(scope="module")
+def example(example_file):  # noqa: ANN001, ANN201
+    return message_class("Example").FromString(next(read_tfrecord(example_file)).payload)
+
+
+def test_tf_example_file_is_recognised_and_converted(example_file, example) -> None:  # noqa: ANN001
+    stats = ReadStats()
+    recs = list(read_womd_file(example_file, stats=stats))
+    assert stats.payload_format == "tf.Example"
+    assert len(recs) == 1
+    scene = recs[0].scene
+    assert scene.scenario_id == _feature(example, "scenario/id")[0].decode()
+    ids = _feature(example, "state/id").astype(np.int64)
+    ttp = np.flatnonzero(_feature(example, "state/tracks_to_predict") > 0)
+    assert list(scene.tracks.ids[scene.tracks_to_predict]) == list(ids[ttp])
+    sdc = np.flatnonzero(_feature(example, "state/is_sdc") > 0)
+    assert scene.tracks.ids[scene.sdc_index] == ids[sdc[0]]
+    assert scene.tracks.num_steps == 91 and scene.current_index == 10
+
+
+def test_tf_example_states_match_the_features(example_file, example) -> None:  # noqa: ANN001
+    scene = next(read_womd_file(example_file)).scene
+    ids = _feature(example, "state/id").astype(np.int64)
+    n = len(ids)
+    x = np.concatenate([_feature(example, f"state/{p}/x").reshape(n, -1) for p in ("past", "current", "future")], 1)
+    valid = np.concatenate([_feature(example, f"state/{p}/valid").reshape(n, -1) for p in
+                            ("past", "current", "future")], 1) > 0
+    for a, track_id in enumerate(scene.tracks.ids):
+        slot = int(np.flatnonzero(ids == track_id)[0])
+        np.testing.assert_array_equal(scene.tracks.valid[a], valid[slot])
+        np.testing.assert_allclose(scene.tracks.position[a, valid[slot], 0], x[slot, valid[slot]], atol=1e-4)
+
+
+def test_tf_example_roadgraph_becomes_map_features(example_file, example) -> None:  # noqa: ANN001
+    scene = next(read_womd_file(example_file)).scene
+    rvalid = _feature(example, "roadgraph_samples/valid") > 0
+    rtype = _feature(example, "roadgraph_samples/type")
+    known = rvalid & np.isin(rtype, [1, 2, 3, *range(6, 14), 15, 16, 17, 18, 19, 20])
+    assert len(scene.map.points) == int(known.sum())
+    lanes = scene.map.kind == MapKind.LANE
+    assert lanes.sum() > 0
+    assert np.isin(scene.map.polyline_type[lanes], [1, 2, 3]).all()
+    # every feature is one run of a single roadgraph id
+    rid = _feature(example, "roadgraph_samples/id")[known]
+    for i in range(scene.map.num_features):
+        s, e = scene.map.point_offsets[i], scene.map.point_offsets[i + 1]
+        assert (rid[s:e] == scene.map.ids[i]).all()
+
+
+def test_tf_example_converts_to_shards_with_world_round_trip(example_file, example, tmp_path) -> None:  # noqa: ANN001
+    summary = convert_womd([example_file], tmp_path / "out")
+    assert "tf.Example" in summary.describe()
+    assert read_manifest(tmp_path / "out")["sources"][0]["format"] == "tf.Example"
+    d = read_all(tmp_path / "out")
+    ids = _feature(example, "state/id").astype(np.int64)
+    n = len(ids)
+    fx = _feature(example, "state/future/x").reshape(n, 80)
+    fy = _feature(example, "state/future/y").reshape(n, 80)
+    fv = _feature(example, "state/future/valid").reshape(n, 80) > 0
+    assert len(d["track_id"]) == int((_feature(example, "state/tracks_to_predict") > 0).sum())
+    for i, tid in enumerate(d["track_id"]):
+        slot = int(np.flatnonzero(ids == tid)[0])
+        np.testing.assert_array_equal(d["fut_valid"][i], fv[slot])
+        world = to_world_frame(d["fut_xy"][i], np.array([d["origin_x"][i], d["origin_y"][i]]), d["origin_heading"][i])
+        np.testing.assert_allclose(world[fv[slot]], np.stack([fx[slot], fy[slot]], -1)[fv[slot]], atol=1e-3)
+
+
+def test_a_file_mixing_the_two_formats_is_an_error(example_file, tmp_path) -> None:  # noqa: ANN001
+    scenario = next(read_tfrecord(shared_file(REAL_SCENARIO))).payload
+    mixed = tmp_path / "mixed.tfrecord"
+    write_tfrecord(mixed, [next(read_tfrecord(example_file)).payload, scenario])
+    with pytest.raises(WomdFormatError, match=r"mixed\.tfrecord: record 1 is a Scenario but earlier records"):
+        list(read_womd_file(mixed))
