@@ -99,4 +99,8 @@ def read_all(folder: str | os.PathLike[str], columns: Sequence[str] | None = Non
     for batch in iter_batches(folder, batch_size=4096, columns=columns):
         for k, v in batch.items():
             parts.setdefault(k, []).append(v)
+    if not parts:  # no samples at all: empty arrays of the documented dtypes and shapes
+        spec = read_manifest(folder)["columns"]
+        return {k: np.zeros((0, *spec[k]["shape"]), object if spec[k]["dtype"].startswith("<U") else spec[k]["dtype"])
+                for k in (columns or spec)}
     return {k: np.concatenate(v) for k, v in parts.items()}

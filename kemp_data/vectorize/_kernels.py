@@ -36,7 +36,7 @@ def count_segments(point_offsets, points, closed, break_distance, points_per_seg
         run_start = 0
         for i in range(1, m + 1):
             brk = i == m
-            if not brk:
+            if not brk and not closed[f]:  # a polygon's vertices are joined by its edges, however long
                 a, b = s + _wrap(i - 1, n), s + _wrap(i, n)  # (scalar indexing: row views would allocate)
                 brk = ((points[a, 0] - points[b, 0]) ** 2 + (points[a, 1] - points[b, 1]) ** 2
                        > break_distance * break_distance)
@@ -52,8 +52,9 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
                    seg_xy, seg_dir, seg_valid, seg_feature):
     """Split every map feature into segments of at most `points_per_segment` points (world frame).
 
-    A feature is first cut into runs wherever consecutive points are more than `break_distance` apart;
-    a polygon (closed[f]) gets its first point appended so its last edge is kept. Each run is cut into
+    A polyline is first cut into runs wherever consecutive points are more than `break_distance` apart
+    (sampling gaps); a polygon (closed[f]) is one run, whose vertices may be far apart, with its first
+    point appended so its closing edge is kept. Each run is cut into
     chunks of `points_per_segment` points that share their boundary point, so no edge is lost between
     chunks; no segment ever spans two features. `seg_dir` is the unit vector from the previous point of
     the run to this point (the first point of a run takes the direction to its successor; a one-point
@@ -71,7 +72,7 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
         run_start = 0
         for i in range(1, m + 1):
             brk = i == m
-            if not brk:
+            if not brk and not closed[f]:  # a polygon's vertices are joined by its edges, however long
                 a, b = s + _wrap(i - 1, n), s + _wrap(i, n)  # (scalar indexing: row views would allocate)
                 brk = ((points[a, 0] - points[b, 0]) ** 2 + (points[a, 1] - points[b, 1]) ** 2
                        > break_distance * break_distance)
@@ -111,17 +112,25 @@ def split_segments(point_offsets, points, closed, break_distance, points_per_seg
 
 @njit
 def segment_distances(seg_xy, seg_valid, qx, qy):
-    """(S,) squared distance from (qx, qy) to each segment's nearest valid point (inf if it has none)."""
+    """(S,) squared distance from (qx, qy) to each segment's polyline (its valid points and the edges between
+    consecutive valid points; inf if it has none). Edges matter for polygons, whose vertices can be far apart."""
     s_count, p_count = seg_valid.shape
     out = np.full(s_count, np.inf)
     for s in range(s_count):
         best = np.inf
         for p in range(p_count):
-            if seg_valid[s, p]:
-                dx = seg_xy[s, p, 0] - qx
-                dy = seg_xy[s, p, 1] - qy
-                d = dx * dx + dy * dy
-                if d < best:
-                    best = d
+            if not seg_valid[s, p]:
+                continue
+            ax, ay = seg_xy[s, p, 0], seg_xy[s, p, 1]
+            d = (ax - qx) ** 2 + (ay - qy) ** 2
+            if p + 1 < p_count and seg_valid[s, p + 1]:
+                bx, by = seg_xy[s, p + 1, 0] - ax, seg_xy[s, p + 1, 1] - ay
+                ll = bx * bx + by * by
+                if ll > 0:
+                    t = ((qx - ax) * bx + (qy - ay) * by) / ll
+                    if 0.0 < t < 1.0:
+                        d = min(d, (ax + t * bx - qx) ** 2 + (ay + t * by - qy) ** 2)
+            if d < best:
+                best = d
         out[s] = best
     return out

@@ -201,7 +201,7 @@ def _samples(scene: Scene, t: np.ndarray, segments: MapSegments, cfg: VectorizeC
     out["nbr_track_id"] = np.where(nbr >= 0, tr.ids[np.maximum(nbr, 0)], -1)
     out["nbr_type"] = np.where(nbr >= 0, tr.object_type[np.maximum(nbr, 0)], 0)
 
-    # Map: the segments nearest to a query point ahead of each agent, by their closest valid point.
+    # Map: the segments nearest to a query point ahead of each agent, by their distance to the polyline.
     m_cap = cfg.max_polylines
     off = np.asarray(cfg.map_center_offset_m)
     q = origin + np.stack([np.cos(heading) * off[0] - np.sin(heading) * off[1],

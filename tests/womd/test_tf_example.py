@@ -15,7 +15,6 @@ from kemp_data.shards.reader import read_all, read_manifest
 from kemp_data.vectorize.sample import to_world_frame
 from kemp_data.womd import WomdFormatError, convert_womd, read_womd_file
 from kemp_data.womd.proto import message_class
-from tests.conftest import REAL_EXAMPLE, REAL_SCENARIO, shared_file
 
 
 def _feature(ex, key):  # noqa: ANN001, ANN202
@@ -24,8 +23,8 @@ def _feature(ex, key):  # noqa: ANN001, ANN202
 
 
 @pytest.fixture(scope="module")
-def example_file():  # noqa: ANN201
-    return shared_file(REAL_EXAMPLE)
+def example_file(real_womd_example):  # noqa: ANN001, ANN201
+    return real_womd_example
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +94,8 @@ def test_tf_example_converts_to_shards_with_world_round_trip(example_file, examp
         np.testing.assert_allclose(world[fv[slot]], np.stack([fx[slot], fy[slot]], -1)[fv[slot]], atol=1e-3)
 
 
-def test_a_file_mixing_the_two_formats_is_an_error(example_file, tmp_path) -> None:  # noqa: ANN001
-    scenario = next(read_tfrecord(shared_file(REAL_SCENARIO))).payload
+def test_a_file_mixing_the_two_formats_is_an_error(example_file, real_womd, tmp_path) -> None:  # noqa: ANN001
+    scenario = next(read_tfrecord(real_womd)).payload
     mixed = tmp_path / "mixed.tfrecord"
     write_tfrecord(mixed, [next(read_tfrecord(example_file)).payload, scenario])
     with pytest.raises(WomdFormatError, match=r"mixed\.tfrecord: record 1 is a Scenario but earlier records"):

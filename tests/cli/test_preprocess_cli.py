@@ -1,0 +1,252 @@
+"""`kemp-preprocess womd`: the summary on success, and one `error: ...` line with exit code 1 on bad input."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner, Result
+
+from kemp_cli.preprocess import main
+from kemp_data.io.tfrecord import encode_record, read_tfrecord, write_tfrecord
+from kemp_data.shards.reader import read_all, read_manifest
+
+SUMMARY = re.compile(
+    r"wrote (\d+) shard\(s\) to (.+)\n  scenarios (\d+), samples (\d+), bytes read ([\d,]+), "
+    r"bytes written ([\d,]+), ([\d.]+) s \(.+ scenarios/s\)"
+)
+
+
+def run(*args: str | Path) -> Result:
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def assert_one_error_line(result: Result, *names: str | Path) -> str:
+    """Exit code 1, nothing on stdout, and exactly one `error:` line (the last line of stderr) naming them."""
+    assert result.exit_code == 1, result.output
+    assert result.stdout == ""
+    lines = result.stderr.rstrip("\n").split("\n")
+    errors = [ln for ln in lines if ln.startswith("error: ")]
+    assert len(errors) == 1 and errors[0] == lines[-1], result.stderr
+    assert "Traceback" not in result.stderr
+    for name in names:
+        assert str(name) in errors[0], errors[0]
+    return errors[0]
+
+
+@pytest.fixture()
+def corrupt_file(tmp_path: Path, womd_fixture_files: list[Path]) -> Path:
+    """A fixture file whose second record has a bad payload CRC."""
+    data = bytearray(womd_fixture_files[0].read_bytes())
+    data[len(encode_record(next(read_tfrecord(womd_fixture_files[0])).payload)) + 50] ^= 0xFF
+    path = tmp_path / "corrupt.tfrecord"
+    path.write_bytes(bytes(data))
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Help and success
+
+
+def test_help() -> None:
+    result = run("--help")
+    assert result.exit_code == 0
+    assert "womd" in result.output and "agent-centric" in result.output
+
+
+def test_womd_help_lists_the_options() -> None:
+    result = run("womd", "--help")
+    assert result.exit_code == 0
+    for option in ("--out", "--overwrite", "--skip-corrupt", "--format", "--targets", "--type", "--decoder",
+                   "--max-neighbors", "--max-polylines", "--quiet"):
+        assert option in result.output
+    assert "kemp-preprocess womd /data/womd/validation --out shards/val" in result.output
+
+
+def test_convert_fixtures_prints_the_summary(tmp_path: Path, fixtures_dir: Path) -> None:
+    out = tmp_path / "shards"
+    result = run("womd", fixtures_dir / "womd", "--out", out, "-q")
+    assert result.exit_code == 0, result.output
+    assert result.stderr == ""  # quiet: no progress bar
+    m = SUMMARY.search(result.stdout)
+    assert m, result.stdout
+    shards, folder, scenarios, samples, bytes_read, bytes_written, seconds = m.groups()
+    manifest = read_manifest(out)
+    assert (int(shards), folder, int(scenarios), int(samples)) == (2, str(out), 4, 12)
+    assert int(bytes_read.replace(",", "")) == manifest["totals"]["bytes_read"]
+    assert int(bytes_written.replace(",", "")) == manifest["totals"]["bytes_written"] > 0
+    assert float(seconds) > 0
+    assert manifest["format"] == "parquet"
+
+
+def test_progress_bar_goes_to_stderr(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    result = run("womd", *womd_fixture_files, "--out", tmp_path / "o")
+    assert result.exit_code == 0
+    assert "converting" in result.stderr
+    assert SUMMARY.search(result.stdout) and "converting" not in result.stdout
+
+
+def test_format_npz(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    result = run("womd", *womd_fixture_files, "--out", tmp_path / "o", "--format", "npz", "-q")
+    assert result.exit_code == 0
+    manifest = read_manifest(tmp_path / "o")
+    assert manifest["format"] == "npz"
+    assert [s["file"] for s in manifest["shards"]] == ["part-00000-of-00002.npz", "part-00001-of-00002.npz"]
+    assert all((tmp_path / "o" / s["file"]).exists() for s in manifest["shards"])
+
+
+@pytest.mark.parametrize(
+    ("args", "targets", "types"),
+    [
+        ((), "tracks_to_predict", []),
+        (("--targets", "all"), "all", []),
+        (("--type", "vehicle"), "tracks_to_predict", ["VEHICLE"]),
+        (("--targets", "all", "--type", "vehicle"), "all", ["VEHICLE"]),
+        (("--targets", "all", "--type", "pedestrian", "--type", "cyclist"), "all", ["PEDESTRIAN", "CYCLIST"]),
+    ],
+    ids=["default", "all", "vehicle", "all-vehicle", "all-ped-cyc"],
+)
+def test_target_options(tmp_path: Path, womd_fixture_files: list[Path], args: tuple[str, ...], targets: str,
+                        types: list[str]) -> None:
+    from kemp_data.scene import ObjectType
+    from kemp_data.womd import read_womd_file
+
+    result = run("womd", *womd_fixture_files, "--out", tmp_path / "o", "-q", *args)
+    assert result.exit_code == 0, result.output
+    manifest = read_manifest(tmp_path / "o")
+    assert manifest["config"]["targets"] == targets
+    assert manifest["config"]["target_types"] == types
+    data = read_all(tmp_path / "o", columns=["track_id", "object_type"])
+    wanted = {int(ObjectType[t]) for t in types}
+    expected = []
+    for path in womd_fixture_files:
+        for rec in read_womd_file(path):
+            s = rec.scene
+            pool = s.tracks_to_predict.tolist() if targets == "tracks_to_predict" else range(s.tracks.num_tracks)
+            expected += [int(s.tracks.ids[t]) for t in pool if s.tracks.valid[t, s.current_index]
+                         and (not wanted or int(s.tracks.object_type[t]) in wanted)]
+    assert data["track_id"].tolist() == expected
+    assert expected  # each filter keeps something in the fixtures
+    assert f"samples {len(expected)}," in result.stdout
+
+
+def test_skip_corrupt_reports_the_count(tmp_path: Path, corrupt_file: Path) -> None:
+    result = run("womd", corrupt_file, "--out", tmp_path / "o", "-q", "--skip-corrupt")
+    assert result.exit_code == 0, result.output
+    assert "skipped 1 corrupt record(s)" in result.stdout
+    assert "scenarios 1," in result.stdout
+
+
+def test_overwrite(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    out = tmp_path / "o"
+    assert run("womd", *womd_fixture_files, "--out", out, "-q").exit_code == 0
+    result = run("womd", womd_fixture_files[0], "--out", out, "-q", "--overwrite", "--format", "npz")
+    assert result.exit_code == 0, result.output
+    assert [s["file"] for s in read_manifest(out)["shards"]] == ["part-00000-of-00001.npz"]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Bad input: exit code 1 and one clear line
+
+
+@pytest.mark.parametrize("quiet", [True, False], ids=["quiet", "with-progress-bar"])
+def test_missing_file(tmp_path: Path, quiet: bool) -> None:
+    missing = tmp_path / "nope.tfrecord"
+    result = run("womd", missing, "--out", tmp_path / "o", *(["-q"] if quiet else []))
+    line = assert_one_error_line(result, missing)
+    assert line == f"error: {missing}: no such file or folder"
+    assert not (tmp_path / "o").exists()
+
+
+def test_folder_without_inputs(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    result = run("womd", tmp_path / "empty", "--out", tmp_path / "o", "-q")
+    assert_one_error_line(result, tmp_path / "empty", "no input files matching")
+
+
+@pytest.mark.parametrize("quiet", [True, False], ids=["quiet", "with-progress-bar"])
+def test_corrupt_file(tmp_path: Path, corrupt_file: Path, quiet: bool) -> None:
+    result = run("womd", corrupt_file, "--out", tmp_path / "o", *(["-q"] if quiet else []))
+    line = assert_one_error_line(result, corrupt_file)
+    assert re.fullmatch(rf"error: {re.escape(str(corrupt_file))}: bad payload CRC in record at byte \d+", line)
+    if quiet:
+        assert result.stderr == line + "\n"
+    assert not (tmp_path / "o").exists()
+
+
+def test_tf_example_file_is_converted(tmp_path: Path, real_womd_example: Path) -> None:
+    result = run("womd", real_womd_example, "--out", tmp_path / "o", "-q")
+    assert result.exit_code == 0, result.output
+    assert "in the tf.Example format and were converted" in result.stdout
+    assert read_manifest(tmp_path / "o")["sources"][0]["format"] == "tf.Example"
+
+
+def test_damaged_tf_example_file(tmp_path: Path, real_womd_example: Path) -> None:
+    payload = next(read_tfrecord(real_womd_example)).payload
+    bad = tmp_path / "example-cut.tfrecord"
+    write_tfrecord(bad, [payload[:1000]])
+    result = run("womd", bad, "--out", tmp_path / "o", "-q")
+    line = assert_one_error_line(result, bad)
+    assert "record 0 at byte 0 is not a valid tf.Example" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_existing_output_without_overwrite(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    out = tmp_path / "o"
+    assert run("womd", *womd_fixture_files, "--out", out, "-q").exit_code == 0
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir())
+    result = run("womd", *womd_fixture_files, "--out", out, "-q")
+    line = assert_one_error_line(result, out)
+    assert "--overwrite" in line
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
+
+
+def test_overwrite_of_a_foreign_folder(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "data.csv").write_text("a,b\n")
+    result = run("womd", *womd_fixture_files, "--out", out, "-q", "--overwrite")
+    assert_one_error_line(result, out, "not a kemp shard folder")
+    assert [p.name for p in out.iterdir()] == ["data.csv"]
+
+
+def test_usage_error_is_exit_code_2(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    result = CliRunner().invoke(main, ["womd", str(womd_fixture_files[0])])  # no --out
+    assert result.exit_code == 2
+    assert "Missing option '--out'" in result.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The installed script
+
+
+def _script() -> Path:
+    script = Path(sys.executable).parent / "kemp-preprocess"
+    if not script.exists():
+        pytest.skip(f"kemp-preprocess is not installed beside {sys.executable} (pip install -e .)")
+    return script
+
+
+def test_installed_script(tmp_path: Path, fixtures_dir: Path) -> None:
+    out = tmp_path / "shards"
+    proc = subprocess.run([str(_script()), "womd", str(fixtures_dir / "womd"), "--out", str(out), "-q"],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    m = SUMMARY.search(proc.stdout)
+    assert m and m.group(3) == "4" and m.group(4) == "12", proc.stdout
+    assert read_manifest(out)["totals"]["samples"] == 12
+
+
+def test_installed_script_error(tmp_path: Path, corrupt_file: Path) -> None:
+    shutil.copy(corrupt_file, tmp_path / "input.tfrecord")
+    proc = subprocess.run([str(_script()), "womd", str(tmp_path / "input.tfrecord"), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 1
+    assert proc.stdout == ""
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
+    assert errors == [proc.stderr.rstrip("\n").split("\n")[-1]]
+    assert f"{tmp_path / 'input.tfrecord'}: bad payload CRC" in errors[0]
