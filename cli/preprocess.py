@@ -24,10 +24,16 @@ def _config(dataset: str, targets: str, target_types: tuple[str, ...], neighbors
 
 
 def _vectorize_options(f):  # noqa: ANN001, ANN202 - click decorator stack
+    """The shared options, with WOMD's --targets choice."""
+    f = _shared_options(f)
+    return click.option("--targets", type=click.Choice(["tracks_to_predict", "all"]), default="tracks_to_predict",
+                        show_default=True, help="Which agents get a sample: the dataset's prediction targets, or "
+                        "every agent valid at the current step.")(f)
+
+
+def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
+    """Options every dataset's command takes (each command adds its own --targets)."""
     options = [
-        click.option("--targets", type=click.Choice(["tracks_to_predict", "all"]), default="tracks_to_predict",
-                     show_default=True, help="Which agents get a sample: the dataset's prediction targets, or "
-                     "every agent valid at the current step."),
         click.option("--type", "target_types", type=click.Choice(_TYPES), multiple=True,
                      help="Keep only targets of this type (repeatable)."),
         click.option("--max-neighbors", default=64, show_default=True, help="Nearest other agents per sample."),
@@ -81,6 +87,88 @@ def womd(inputs: tuple[Path, ...], out: Path, decoder: str, targets: str, target
         with progress_bar(total, disable=quiet) as update:
             summary = convert_womd(inputs, out, config, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
                                    decoder=decoder, progress=update)  # type: ignore[arg-type]
+    click.echo(summary.describe())
+
+
+def _total_bytes(inputs: tuple[Path, ...], patterns: tuple[str, ...]) -> int:
+    from kemp_data.pipeline import expand_inputs
+
+    return sum(p.stat().st_size for p in expand_inputs(inputs, patterns))
+
+
+_PER_SHARD_HELP = "Scenarios per shard: each input folder's sorted files are cut into runs of this many."
+
+
+@main.command("av1")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Output shard folder.")
+@click.option("--map-dir", type=click.Path(path_type=Path), default=None,
+              help="Folder of the city vector maps (pruned_argoverse_<CITY>_<ID>_vector_map.xml); without it the "
+              "samples carry no map.")
+@click.option("--map-radius", default=100.0, show_default=True,
+              help="Lanes within this many metres (box) of the targets' observed positions are kept.")
+@click.option("--targets", type=click.Choice(["agent", "all-observed", "all"]), default="agent", show_default=True,
+              help="The AGENT track; or also every track observed at all 20 history steps; or every track valid "
+              "at the current step.")
+@click.option("--per-shard", default=1000, show_default=True, help=_PER_SHARD_HELP)
+@_shared_options
+def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: float, targets: str,
+        per_shard: int, target_types: tuple[str, ...], max_neighbors: int, max_polylines: int,
+        points_per_polyline: int, break_distance: float, max_signals: int, fmt: str, overwrite: bool,
+        skip_corrupt: bool, quiet: bool) -> None:
+    """Convert Argoverse 1 forecasting CSVs (or folders of them) to shards in OUT.
+
+    \b
+    Example:
+      kemp-preprocess av1 /data/av1/val/data --out shards/av1-val --map-dir /data/av1/map_files
+    """
+    from kemp_data.av1 import PATTERNS, convert_av1
+
+    with fail_on_error():
+        config = _config("av1", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
+                         max_polylines, points_per_polyline, break_distance, max_signals)
+        total = _total_bytes(inputs, PATTERNS)
+        if map_dir is None:
+            click.echo("note: no --map-dir given, so the samples carry no map (AV1 maps are the city files "
+                       "pruned_argoverse_<CITY>_<ID>_vector_map.xml)", err=True)
+        with progress_bar(total, disable=quiet) as update:
+            summary = convert_av1(inputs, out, config, map_dir=map_dir,
+                                  targets="agent" if targets == "all" else targets,  # type: ignore[arg-type]
+                                  per_shard=per_shard, map_radius_m=map_radius, fmt=fmt, overwrite=overwrite,
+                                  skip_corrupt=skip_corrupt, progress=update)
+    click.echo(summary.describe())
+
+
+@main.command("av2")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Output shard folder.")
+@click.option("--targets", type=click.Choice(["focal", "scored", "all"]), default="focal", show_default=True,
+              help="The focal track; or the focal and the scored tracks; or every track valid at the current step.")
+@click.option("--per-shard", default=1000, show_default=True, help=_PER_SHARD_HELP)
+@_shared_options
+def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, target_types: tuple[str, ...],
+        max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float, max_signals: int,
+        fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool) -> None:
+    """Convert Argoverse 2 scenarios to shards in OUT.
+
+    INPUTS are scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json), folders of scenario
+    folders (a split), or scenario parquet files.
+
+    \b
+    Example:
+      kemp-preprocess av2 /data/av2/val --out shards/av2-val --targets scored
+    """
+    from kemp_data.av2 import PATTERNS, convert_av2
+
+    with fail_on_error():
+        config = _config("av2", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
+                         max_polylines, points_per_polyline, break_distance, max_signals)
+        total = _total_bytes(inputs, PATTERNS)
+        with progress_bar(total, disable=quiet) as update:
+            summary = convert_av2(inputs, out, config,
+                                  targets="focal" if targets == "all" else targets,  # type: ignore[arg-type]
+                                  per_shard=per_shard, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
+                                  progress=update)
     click.echo(summary.describe())
 
 

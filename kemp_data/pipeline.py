@@ -1,9 +1,11 @@
 """Conversion pipeline: input files → scenes → samples → shard folder with a manifest.
 
 One shard per input file (`part-00003-of-00016` is input file 3 of 16, in sorted order), so a shard is a
-pure function of its source. Shards are first written into a staging folder inside the output folder
-(each under a temporary name, renamed when complete); only when every shard is done do they move into
-place and the manifest is written. A failed run leaves the output folder as it was.
+pure function of its source. Datasets with one small file per scenario (Argoverse) pass a `group` function
+instead: shard i then holds the i-th group of files (see `chunk_files`), still a pure function of its
+sources. Shards are first written into a staging folder inside the output folder (each under a temporary
+name, renamed when complete); only when every shard is done do they move into place and the manifest is
+written. A failed run leaves the output folder as it was.
 """
 
 from __future__ import annotations
@@ -34,6 +36,18 @@ class ConversionError(RuntimeError):
 
 
 @dataclass
+class InputFile:
+    """One input file of a shard that holds several (a grouped conversion)."""
+
+    path: str
+    bytes: int
+    crc32c: str
+    records: int
+    skipped_records: int
+    payload_format: str = ""
+
+
+@dataclass
 class SourceResult:
     path: str
     bytes: int
@@ -50,6 +64,8 @@ class SourceResult:
     tracks_bytes: int
     tracks_crc32c: str
     payload_format: str = ""
+    # The shard's input files when it holds several (then path is the first, bytes and counts are totals).
+    inputs: list[InputFile] = field(default_factory=list)
 
 
 @dataclass
@@ -126,6 +142,26 @@ def expand_inputs(inputs: Sequence[str | os.PathLike[str]], patterns: Sequence[s
     return sorted(files)
 
 
+def chunk_files(files: Sequence[Path], per_shard: int,
+                key: Callable[[Path], Any] = lambda p: p.parent) -> list[list[Path]]:
+    """Split sorted files into shards: consecutive runs of at most `per_shard` files with the same `key`.
+
+    The default key is the file's folder, so a shard never mixes two input folders (train and val).
+    Deterministic: the same files always give the same groups.
+    """
+    if per_shard < 1:
+        raise ConversionError(f"files per shard must be >= 1, not {per_shard}")
+    groups: list[list[Path]] = []
+    last_key: Any = object()
+    for f in files:
+        k = key(f)
+        if not groups or k != last_key or len(groups[-1]) >= per_shard:
+            groups.append([])
+            last_key = k
+        groups[-1].append(f)
+    return groups
+
+
 def _prepare_out(out_dir: Path, overwrite: bool) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise ConversionError(f"{out_dir}: exists and is not a folder")
@@ -151,11 +187,17 @@ def convert(
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
     extra_manifest: dict[str, Any] | None = None,
+    group: Callable[[list[Path]], list[list[Path]]] | None = None,
 ) -> ConversionSummary:
-    """Convert input files to a shard folder. `progress(bytes_done, scenarios_done)` is called per scenario."""
+    """Convert input files to a shard folder. `progress(bytes_done, scenarios_done)` is called per scenario.
+
+    `group` (optional) splits the sorted input files into the files of each shard (e.g. `chunk_files`);
+    by default every input file is its own shard.
+    """
     if fmt not in FORMATS:
         raise ConversionError(f"unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
     files = expand_inputs(inputs, patterns)
+    tasks = group(files) if group is not None else [[f] for f in files]
     out = Path(out_dir)
     created = not out.exists()
     _prepare_out(out, overwrite)
@@ -165,30 +207,39 @@ def convert(
     t0 = time.perf_counter()
     done_bytes, done_scenarios = 0, 0
     try:
-        for i, path in enumerate(files):
-            name = shard_name(i, len(files), fmt)
+        for i, task in enumerate(tasks):
+            name = shard_name(i, len(tasks), fmt)
             tname = tracks_name(name)
-            stats = ReadStats()
             scenarios = samples = skipped_targets = 0
+            task_inputs: list[InputFile] = []
             with ShardWriter(staging / name, config, fmt) as writer, TracksWriter(staging / tname) as twriter:
-                for scene in reader(path, stats):
-                    batch, skipped = vectorize_scene(scene, config)
-                    writer.write(batch)
-                    twriter.write(ScenarioTracks.from_scene(scene))
-                    scenarios += 1
-                    samples += len(batch["track_id"])
-                    skipped_targets += skipped
-                    if progress is not None:
-                        progress(done_bytes + stats.bytes_read, done_scenarios + scenarios)
-            done_bytes += path.stat().st_size
+                for path in task:
+                    stats = ReadStats()
+                    for scene in reader(path, stats):
+                        batch, skipped = vectorize_scene(scene, config)
+                        writer.write(batch)
+                        twriter.write(ScenarioTracks.from_scene(scene))
+                        scenarios += 1
+                        samples += len(batch["track_id"])
+                        skipped_targets += skipped
+                        if progress is not None:
+                            progress(done_bytes + stats.bytes_read, done_scenarios + scenarios)
+                    done_bytes += path.stat().st_size
+                    task_inputs.append(InputFile(
+                        path=str(path), bytes=path.stat().st_size, crc32c=stats.crc32c, records=stats.records,
+                        skipped_records=stats.skipped, payload_format=stats.payload_format))
             done_scenarios += scenarios
+            first = task_inputs[0]
             summary.sources.append(SourceResult(
-                path=str(path), bytes=path.stat().st_size, crc32c=stats.crc32c, records=stats.records,
-                skipped_records=stats.skipped, scenarios=scenarios, samples=samples,
+                path=first.path, bytes=sum(f.bytes for f in task_inputs),
+                crc32c=first.crc32c if len(task_inputs) == 1 else "",
+                records=sum(f.records for f in task_inputs),
+                skipped_records=sum(f.skipped_records for f in task_inputs), scenarios=scenarios, samples=samples,
                 skipped_targets=skipped_targets, shard=name, shard_bytes=(staging / name).stat().st_size,
                 shard_crc32c=crc32c_file(staging / name), tracks_file=tname,
                 tracks_bytes=(staging / tname).stat().st_size, tracks_crc32c=crc32c_file(staging / tname),
-                payload_format=stats.payload_format,
+                payload_format=first.payload_format,
+                inputs=task_inputs if group is not None else [],
             ))
         summary.seconds = time.perf_counter() - t0
         _commit(out, staging, summary, config, extra_manifest or {})
@@ -219,6 +270,12 @@ def _commit(out: Path, staging: Path, summary: ConversionSummary, config: Vector
 
 
 def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: dict[str, Any]) -> dict[str, Any]:
+    # Grouped shards list each of their input files as a source; `source` is the index of a shard's first.
+    files = [f for s in summary.sources for f in (s.inputs or [s])]
+    first_source, n = [], 0
+    for s in summary.sources:
+        first_source.append(n)
+        n += len(s.inputs) or 1
     return {
         "schema": SCHEMA_NAME,
         "schema_version": SCHEMA_VERSION,
@@ -228,8 +285,9 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
         "config": config.to_dict(),
         "columns": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in columns(config).items()},
         "sources": [{"path": s.path, "bytes": s.bytes, "crc32c": s.crc32c, "records": s.records,
-                     "skipped_records": s.skipped_records, "format": s.payload_format} for s in summary.sources],
-        "shards": [{"file": s.shard, "source": i, "scenarios": s.scenarios, "samples": s.samples,
+                     "skipped_records": s.skipped_records, "format": s.payload_format} for s in files],
+        "shards": [{"file": s.shard, "source": first_source[i], "num_sources": len(s.inputs) or 1,
+                    "scenarios": s.scenarios, "samples": s.samples,
                     "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,
                     "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c}
                    for i, s in enumerate(summary.sources)],

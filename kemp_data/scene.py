@@ -8,7 +8,7 @@ invariants at construction, so a converter's output is checked before anything i
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 import numpy as np
 
@@ -80,6 +80,32 @@ class PolylineType(IntEnum):
     SPEED_BUMP = 19
     DRIVEWAY = 20
     DRIVABLE_AREA = 21
+
+
+class LaneFlag(IntFlag):
+    """Per-lane attribute bits (`MapFeatures.lane_flags`); 0 where a dataset does not say.
+
+    Argoverse 1 gives all four (`is_intersection`, `has_traffic_control`, `turn_direction`), Argoverse 2
+    gives `is_intersection`; WOMD lanes carry none of them here.
+    """
+
+    NONE = 0
+    INTERSECTION = 1
+    TRAFFIC_CONTROL = 2
+    TURN_LEFT = 4
+    TURN_RIGHT = 8
+
+
+class TrackCategory(IntEnum):
+    """Scoring role of a track; codes equal Argoverse 2's TrackCategory (`Scene.track_category`).
+
+    Argoverse 1 maps AGENT to FOCAL_TRACK and AV, OTHERS to UNSCORED_TRACK; WOMD leaves it empty.
+    """
+
+    TRACK_FRAGMENT = 0
+    UNSCORED_TRACK = 1
+    SCORED_TRACK = 2
+    FOCAL_TRACK = 3
 
 
 class SignalState(IntEnum):
@@ -204,6 +230,11 @@ class MapFeatures:
     entry_lanes: Ragged  # per feature: lane ids this lane can be entered from (empty for non-lanes)
     exit_lanes: Ragged  # per feature: lane ids this lane exits to
     controlled_lanes: Ragged  # per feature: for a stop sign, the lane ids it controls
+    lane_flags: np.ndarray | None = None  # (F,) uint8, LaneFlag bits; None (the default) means all 0
+
+    def __post_init__(self) -> None:
+        if self.lane_flags is None:
+            object.__setattr__(self, "lane_flags", np.zeros(len(self.ids), np.uint8))
 
     @staticmethod
     def empty() -> MapFeatures:
@@ -246,6 +277,7 @@ class MapFeatures:
             raise SceneError(f"{where}: map feature id {self.ids[i]} has a non-finite point")
         for name in ("entry_lanes", "exit_lanes", "controlled_lanes"):
             getattr(self, name).validate(f"{where} ({name})", f)
+        _check_array(where, "lane_flags", self.lane_flags, np.uint8, (f,))
 
 
 @dataclass(frozen=True, eq=False)
@@ -287,6 +319,10 @@ class Scene:
     map: MapFeatures = field(default_factory=MapFeatures.empty)
     signals: TrafficSignals = field(default_factory=TrafficSignals.empty)
     city: str = ""
+    # Optional per-track labels from the source dataset, aligned with `tracks` (A entries) or empty:
+    track_names: tuple[str, ...] = ()  # the dataset's own track ids where they are not int64 (Argoverse)
+    track_source_types: tuple[str, ...] = ()  # the dataset's own object-type label (AV1 "AGENT", AV2 "bus")
+    track_category: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))  # (A,) or (0,), TrackCategory
 
     def __post_init__(self) -> None:
         self.validate()
@@ -313,3 +349,15 @@ class Scene:
         _check_array(w, "objects_of_interest", self.objects_of_interest, np.int64, (None,))
         self.map.validate(w)
         self.signals.validate(w, t)
+        for name in ("track_names", "track_source_types"):
+            labels = getattr(self, name)
+            _check(isinstance(labels, tuple) and all(isinstance(x, str) for x in labels), w,
+                   f"{name} must be a tuple of str")
+            _check(len(labels) in (0, a), w, f"{name} has {len(labels)} entries for {a} tracks")
+        _check_array(w, "track_category", self.track_category, np.int8, (None,))
+        _check(len(self.track_category) in (0, a), w,
+               f"track_category has {len(self.track_category)} entries for {a} tracks")
+        _check(bool(np.all((self.track_category >= 0) & (self.track_category <= max(TrackCategory)))), w,
+               "unknown track category code")
+        if self.track_names:
+            _check(len(set(self.track_names)) == a, w, "track_names are not unique")

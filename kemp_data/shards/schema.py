@@ -22,7 +22,7 @@ SCHEMA_NAME = "kemp-shards"
 # N neighbours, M map segments, P points per segment, L signalized lanes.
 COLUMNS: dict[str, tuple[str, tuple[str | int, ...], str]] = {
     "scenario_id": ("str", (), "scenario id (WOMD id, AV1 sequence id, AV2 scenario id)"),
-    "track_id": ("int64", (), "the target's track id in its dataset"),
+    "track_id": ("int64", (), "the target's track id in its dataset (Argoverse: index of its sorted id string)"),
     "track_index": ("int32", (), "the target's index among the scenario's tracks"),
     "object_type": ("int8", (), "ObjectType: 0 unset, 1 vehicle, 2 pedestrian, 3 cyclist, 4 other"),
     "difficulty": ("int8", (), "WOMD tracks_to_predict difficulty (0 none, 1, 2)"),

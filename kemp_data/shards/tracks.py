@@ -38,6 +38,7 @@ class ScenarioTracks:
     tracks_to_predict: np.ndarray  # (N,) int32, indices into these A tracks
     difficulty: np.ndarray  # (N,) int8
     sdc_index: int  # index into these A tracks, -1 if absent
+    track_name: tuple[str, ...] = ()  # (A,) the dataset's own track ids (Argoverse strings), or empty
 
     @staticmethod
     def from_scene(scene: Scene) -> ScenarioTracks:
@@ -60,6 +61,7 @@ class ScenarioTracks:
             valid=tr.valid[idx], tracks_to_predict=new_index[scene.tracks_to_predict].astype(np.int32),
             difficulty=scene.predict_difficulty.copy(),
             sdc_index=int(new_index[scene.sdc_index]) if scene.sdc_index >= 0 else -1,
+            track_name=tuple(scene.track_names[i] for i in idx) if scene.track_names else (),
         )
 
 
@@ -77,6 +79,8 @@ SCHEMA = pa.schema([
     pa.field("tracks_to_predict", pa.list_(pa.int32()), nullable=False),
     pa.field("difficulty", pa.list_(pa.int8()), nullable=False),
     pa.field("sdc_index", pa.int32(), nullable=False),
+    # Added after the first release: files without it read back with empty names.
+    pa.field("track_name", pa.list_(pa.string()), nullable=False),
 ], metadata={"kemp_table": "scenario-tracks"})
 
 
@@ -117,6 +121,7 @@ class TracksWriter:
             "tracks_to_predict": [x.tracks_to_predict for x in r],
             "difficulty": [x.difficulty for x in r],
             "sdc_index": [x.sdc_index for x in r],
+            "track_name": [list(x.track_name) for x in r],
         }
         self._writer.write_table(pa.table(cols, schema=SCHEMA))
         self._rows = []
@@ -156,6 +161,8 @@ def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
                                                              "num_tracks", "num_steps", "sdc_index")}
         lists = {k: _lists(batch.column(k)) for k in ("track_id", "object_type", "states", "valid",
                                                      "tracks_to_predict", "difficulty")}
+        names = (batch.column("track_name").to_pylist() if "track_name" in batch.schema.names
+                 else [[] for _ in range(batch.num_rows)])
 
         def row(name: str, i: int, lists: dict[str, tuple[np.ndarray, np.ndarray]] = lists) -> np.ndarray:
             values, offsets = lists[name]
@@ -173,6 +180,7 @@ def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
                 tracks_to_predict=row("tracks_to_predict", i).astype(np.int32),
                 difficulty=row("difficulty", i).astype(np.int8),
                 sdc_index=scalars["sdc_index"][i],
+                track_name=tuple(names[i]),
             )
 
 
