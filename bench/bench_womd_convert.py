@@ -43,12 +43,14 @@ def _generate(workdir: Path, scenarios: int, files: int) -> list[Path]:
     return paths
 
 
-def _timeit(fn, repeat: int = 2) -> float:  # noqa: ANN001
-    best = float("inf")
+def _timeit(fn, repeat: int = 2) -> tuple[float, float]:  # noqa: ANN001
+    """Best (wall seconds, CPU seconds of this process) over `repeat` runs. CPU time is the per-core cost and
+    is far less disturbed than wall time when other processes share the machine."""
+    best = (float("inf"), float("inf"))
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, (time.perf_counter() - t, time.process_time() - c))
     return best
 
 
@@ -114,9 +116,10 @@ def main() -> int:
 
     rows = []
 
-    def row(name: str, seconds: float, scenarios: int = n, extra: str = "") -> None:
-        rows.append({"step": name, "seconds": seconds, "MB_per_s": mb / seconds, "scenarios_per_s": scenarios / seconds,
-                     "note": extra})
+    def row(name: str, timing: tuple[float, float], scenarios: int = n, extra: str = "") -> None:
+        seconds, cpu = timing
+        rows.append({"step": name, "seconds": seconds, "cpu_seconds": cpu, "MB_per_s": mb / seconds,
+                     "scenarios_per_s": scenarios / seconds, "scenarios_per_cpu_s": scenarios / cpu, "note": extra})
 
     row("framing + CRC only", _timeit(lambda: [None for f in files for _ in read_tfrecord(f)]))
     row("protobuf parse (upb), no field access", _timeit(lambda: [parse_scenario(p) for p in payloads]))
@@ -130,12 +133,12 @@ def main() -> int:
     convert_womd(files[:1], tmp / "warmup", overwrite=True)  # load the numba caches outside the timings
     results = {}
     for decoder in ("numba", "protobuf"):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         summary = convert_womd(files, out, overwrite=True, decoder=decoder)
-        secs = time.perf_counter() - t
+        secs, cpu = time.perf_counter() - t, time.process_time() - c
         results[decoder] = summary
-        row(f"end to end, kemp-preprocess --decoder {decoder}", secs,
-            extra=f"{summary.samples / secs:.0f} samples/s")
+        row(f"end to end, kemp-preprocess --decoder {decoder}", (secs, cpu),
+            extra=f"{summary.samples / cpu:.0f} samples per CPU-s")
     s = results["numba"]
     size = {"raw_tfrecord_bytes": raw_bytes, "shard_bytes": s.bytes_written, "samples": s.samples,
             "bytes_per_sample": s.bytes_written / max(1, s.samples), "shard_to_raw": s.bytes_written / raw_bytes}
@@ -150,16 +153,18 @@ def main() -> int:
                 if not p.exists():
                     shutil.copy(files[j % len(files)], p)
                 subset.append(p)
-        rss, secs = _peak_rss_convert(subset, tmp / f"mem{k}")
+        rss, secs = _peak_rss_convert(subset, tmp / f"mem{k}")  # noqa: F841 - wall time, for the table
         mem.append({"files": k, "peak_rss_mb": rss, "seconds": secs})
 
     info = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
             "python": platform.python_version(), "scenarios": n, "files": len(files),
             "raw_mb": round(mb, 1), "mean_scenario_kb": round(raw_bytes / n / 1e3, 1), "generate_s": round(gen_s, 1)}
     print(f"# WOMD conversion benchmark: {info}")
-    print(f"{'step':48s} {'seconds':>8s} {'MB/s':>8s} {'scen/s':>8s}  note")
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (other processes share these {os.cpu_count()} cores)")
+    print(f"{'step':48s} {'wall s':>8s} {'CPU s':>8s} {'MB/s':>8s} {'scen/s':>8s} {'scen/CPU-s':>10s}  note")
     for r in rows:
-        print(f"{r['step']:48s} {r['seconds']:8.3f} {r['MB_per_s']:8.1f} {r['scenarios_per_s']:8.1f}  {r['note']}")
+        print(f"{r['step']:48s} {r['seconds']:8.3f} {r['cpu_seconds']:8.3f} {r['MB_per_s']:8.1f} "
+              f"{r['scenarios_per_s']:8.1f} {r['scenarios_per_cpu_s']:10.1f}  {r['note']}")
     print(f"\nshards: {size['shard_bytes']:,} bytes for {size['samples']} samples = "
           f"{size['bytes_per_sample'] / 1e3:.1f} kB/sample; shard/raw = {size['shard_to_raw']:.3f}")
     print("peak RSS of a fresh conversion process:")

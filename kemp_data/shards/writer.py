@@ -53,7 +53,7 @@ class ShardWriter:
     """Writes one shard. Use as a context manager: the file appears under its final name only on success."""
 
     def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
-                 compression_level: int = 3) -> None:
+                 compression_level: int = 1) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"unknown shard format {fmt!r} (choose from {', '.join(FORMATS)})")
         self.path = Path(path)
