@@ -6,7 +6,7 @@ object (scenario, track row, prediction unit) so a failing CLI can print it and 
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "GroundTruthError", "MetricsError", "PredictionError"]
+__all__ = ["ConfigError", "GroundTruthError", "MetricsError", "PredictionError", "SubmissionError"]
 
 
 class MetricsError(ValueError):
@@ -23,3 +23,7 @@ class GroundTruthError(MetricsError):
 
 class PredictionError(MetricsError):
     """The pooled predictions are malformed or do not match the ground truth (WOMD spec §9)."""
+
+
+class SubmissionError(MetricsError):
+    """A leaderboard submission cannot be written: missing or malformed metadata, bad output path."""

@@ -67,15 +67,25 @@ def iter_batches(
     folder: str | os.PathLike[str],
     batch_size: int = 256,
     columns: Sequence[str] | None = None,
+    *,
+    shards: Sequence[int] | None = None,
 ) -> Iterator[dict[str, np.ndarray]]:
     """Yield dicts of numpy arrays (leading axis: samples, at most `batch_size`) from a shard folder.
 
     Reads one row group at a time (Parquet) or one shard at a time (NPZ), so memory stays bounded by the
     batch and row-group size. `columns` selects a subset. String columns come back as object arrays.
+    `shards` reads only those shards (indices into the manifest's list, in the order given), so that
+    several readers (data-loader workers) can split a folder between them.
     """
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
-    for path in shard_files(folder):
+    files = shard_files(folder)
+    if shards is not None:
+        bad = [i for i in shards if not 0 <= i < len(files)]
+        if bad:
+            raise ShardError(f"{folder}: no shard {bad[0]} (the folder has {len(files)})")
+        files = [files[i] for i in shards]
+    for path in files:
         if path.suffix == ".parquet":
             pf = pq.ParquetFile(path)
             schema = pf.schema_arrow

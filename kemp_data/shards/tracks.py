@@ -33,7 +33,7 @@ class ScenarioTracks:
     current_index: int
     track_id: np.ndarray  # (A,) int64
     object_type: np.ndarray  # (A,) int8, ObjectType
-    states: np.ndarray  # (A, T, 7) float32, STATE_FEATURES
+    states: np.ndarray  # (A, T, 7) float64, STATE_FEATURES (float64: city-scale positions keep mm precision)
     valid: np.ndarray  # (A, T) bool
     tracks_to_predict: np.ndarray  # (N,) int32, indices into these A tracks
     difficulty: np.ndarray  # (N,) int8
@@ -52,7 +52,7 @@ class ScenarioTracks:
         new_index = np.full(tr.num_tracks, -1, np.int64)
         new_index[idx] = np.arange(len(idx))
         states = np.concatenate([
-            tr.position[idx, :, :2].astype(np.float32), tr.size[idx, :, :2],
+            tr.position[idx, :, :2], tr.size[idx, :, :2].astype(np.float64),
             tr.heading[idx, :, None], tr.velocity[idx],
         ], axis=-1)
         return ScenarioTracks(
@@ -73,7 +73,7 @@ SCHEMA = pa.schema([
     pa.field("num_steps", pa.int32(), nullable=False),
     pa.field("track_id", pa.list_(pa.int64()), nullable=False),
     pa.field("object_type", pa.list_(pa.int8()), nullable=False),
-    pa.field("states", pa.list_(pa.float32()), nullable=False,
+    pa.field("states", pa.list_(pa.float64()), nullable=False,
              metadata={"shape": '["num_tracks", "num_steps", 7]', "features": ",".join(STATE_FEATURES)}),
     pa.field("valid", pa.list_(pa.bool_()), nullable=False, metadata={"shape": '["num_tracks", "num_steps"]'}),
     pa.field("tracks_to_predict", pa.list_(pa.int32()), nullable=False),
@@ -175,7 +175,7 @@ def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
                 current_index=scalars["current_index"][i],
                 track_id=row("track_id", i).astype(np.int64),
                 object_type=row("object_type", i).astype(np.int8),
-                states=row("states", i).astype(np.float32).reshape(a, t, 7),
+                states=row("states", i).astype(np.float64).reshape(a, t, 7),
                 valid=row("valid", i).astype(np.bool_).reshape(a, t),
                 tracks_to_predict=row("tracks_to_predict", i).astype(np.int32),
                 difficulty=row("difficulty", i).astype(np.int8),

@@ -31,10 +31,15 @@ __all__ = [
     "MotionMetricsResult",
     "PerObjectMetrics",
     "Predictions",
+    "PrecisionRecallCurve",
     "ScenarioInput",
+    "UnitEvaluation",
+    "aggregate_units",
     "compute_motion_metrics",
     "compute_per_object",
+    "evaluate_units",
     "pool_scenarios",
+    "precision_recall_curves",
 ]
 
 # Track.ObjectType codes (spec §10) and the breakdown order of the official op (spec §7).
@@ -555,7 +560,7 @@ def _pooled_map(conf: np.ndarray, codes: np.ndarray, buckets: np.ndarray, define
     return float(np.mean(aps)) if aps else 0.0
 
 
-def _aggregate(per: PerObjectMetrics, raw: dict, preds: Predictions, cfg: MotionMetricsConfig):
+def _aggregate(per: PerObjectMetrics, raw: dict, scores: np.ndarray, cfg: MotionMetricsConfig):
     breakdowns = []
     for t in BREAKDOWN_TYPES:
         sel_t = per.object_type == t
@@ -568,7 +573,7 @@ def _aggregate(per: PerObjectMetrics, raw: dict, preds: Predictions, cfg: Motion
                 v = values[~np.isnan(values)]
                 return float(v.mean()) if v.size else 0.0
 
-            conf = preds.scores[sel_t]
+            conf = scores[sel_t]
             breakdowns.append(
                 BreakdownMetrics(
                     object_type=OBJECT_TYPE_NAMES[t],
@@ -618,13 +623,183 @@ def compute_motion_metrics(
     cfg = config or MotionMetricsConfig()
     if not isinstance(cfg, MotionMetricsConfig):
         raise TypeError(f"config must be a MotionMetricsConfig, got {type(cfg).__name__}")
-    per, raw = _compute_per_object(gt, preds, cfg, backend)
-    if backend == "reference":
-        from kemp_metrics.womd import reference
+    if backend != "reference":
+        return aggregate_units(evaluate_units(gt, preds, cfg, backend=backend), cfg)
+    from kemp_metrics.womd import reference
 
-        breakdowns = reference.aggregate(per, raw, preds, cfg)
-    else:
-        breakdowns = _aggregate(per, raw, preds, cfg)
+    per, raw = _compute_per_object(gt, preds, cfg, backend)
+    breakdowns = reference.aggregate(per, raw, preds, cfg)
     return MotionMetricsResult(
         breakdowns=breakdowns, summary=summarize(breakdowns), per_object=per, config=cfg
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# Two-stage evaluation: per-unit outputs (chunk by chunk), then one global aggregation
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class UnitEvaluation:
+    """Everything the aggregation needs, per unit, before anything is pooled.
+
+    A unit's values depend only on its own scenario, so scenarios may be evaluated in any chunks and the
+    parts concatenated; `aggregate_units` then pools the samples of all units at once (spec §7), so the
+    result never depends on the chunking. K and M must agree across parts.
+
+    per_object: the per-unit values (`PerObjectMetrics`).
+    scores: (U, K) float32, the raw confidences that rank the mAP samples across units (spec §5.3).
+    map_codes, soft_map_codes: (U, M, K) int8 per joint trajectory: -1 no sample, 0 FP, 1 TP.
+    ap_defined: (U, M) bool, whether the unit counts in its bucket's number of GT trajectories.
+    """
+
+    per_object: PerObjectMetrics
+    scores: np.ndarray
+    map_codes: np.ndarray
+    soft_map_codes: np.ndarray
+    ap_defined: np.ndarray
+
+    @property
+    def num_units(self) -> int:
+        return int(self.scores.shape[0])
+
+    def take(self, index: np.ndarray) -> UnitEvaluation:
+        """The units at ``index`` (an int array or a bool mask), in that order."""
+        per = self.per_object
+        fields = {
+            name: getattr(per, name)[index]
+            for name in per.__dataclass_fields__
+            if name != "measurement_steps"
+        }
+        return UnitEvaluation(
+            per_object=PerObjectMetrics(**fields, measurement_steps=per.measurement_steps),
+            scores=self.scores[index],
+            map_codes=self.map_codes[index],
+            soft_map_codes=self.soft_map_codes[index],
+            ap_defined=self.ap_defined[index],
+        )
+
+    def with_scenario_index(self, scenario_index: np.ndarray) -> UnitEvaluation:
+        """The same units with ``per_object.scenario_index`` replaced (e.g. chunk-local → global)."""
+        from dataclasses import replace
+
+        idx = np.asarray(scenario_index, dtype=np.int64)
+        if idx.shape != (self.num_units,):
+            raise PredictionError(f"scenario_index must have shape ({self.num_units},), got {idx.shape}")
+        return replace(self, per_object=replace(self.per_object, scenario_index=idx))
+
+    @staticmethod
+    def concatenate(parts: Sequence[UnitEvaluation]) -> UnitEvaluation:
+        """The units of every part, in order (parts must share K, N and the measurement steps)."""
+        if not parts:
+            raise PredictionError("concatenate needs at least one UnitEvaluation")
+        steps = {p.per_object.measurement_steps for p in parts}
+        shapes = {(p.scores.shape[1], p.per_object.object_id.shape[1]) for p in parts}
+        if len(steps) > 1 or len(shapes) > 1:
+            raise PredictionError(f"parts disagree on steps {sorted(steps)} or (K, N) {sorted(shapes)}")
+        per0 = parts[0].per_object
+        fields = {
+            name: np.concatenate([getattr(p.per_object, name) for p in parts])
+            for name in per0.__dataclass_fields__
+            if name != "measurement_steps"
+        }
+        return UnitEvaluation(
+            per_object=PerObjectMetrics(**fields, measurement_steps=per0.measurement_steps),
+            scores=np.concatenate([p.scores for p in parts]),
+            map_codes=np.concatenate([p.map_codes for p in parts]),
+            soft_map_codes=np.concatenate([p.soft_map_codes for p in parts]),
+            ap_defined=np.concatenate([p.ap_defined for p in parts]),
+        )
+
+
+def evaluate_units(
+    gt: GroundTruth,
+    preds: Predictions,
+    config: MotionMetricsConfig | None = None,
+    *,
+    backend: Literal["numba", "reference"] = "numba",
+) -> UnitEvaluation:
+    """Per-unit outputs of `compute_motion_metrics`, without the pooling (see `UnitEvaluation`)."""
+    cfg = config or MotionMetricsConfig()
+    per, raw = _compute_per_object(gt, preds, cfg, backend)
+    return UnitEvaluation(
+        per_object=per,
+        scores=preds.scores,
+        map_codes=np.ascontiguousarray(raw["hard"], dtype=np.int8),
+        soft_map_codes=np.ascontiguousarray(raw["soft"], dtype=np.int8),
+        ap_defined=np.ascontiguousarray(raw["ap_defined"], dtype=np.bool_),
+    )
+
+
+def aggregate_units(evaluation: UnitEvaluation, config: MotionMetricsConfig | None = None) -> MotionMetricsResult:
+    """Breakdowns and summary from per-unit outputs, all samples pooled at once (spec §3–§7)."""
+    cfg = config or MotionMetricsConfig()
+    if evaluation.per_object.measurement_steps != cfg.measurement_steps:
+        raise PredictionError(
+            f"evaluation has steps {evaluation.per_object.measurement_steps}, config {cfg.measurement_steps}"
+        )
+    raw = {"hard": evaluation.map_codes, "soft": evaluation.soft_map_codes, "ap_defined": evaluation.ap_defined}
+    breakdowns = _aggregate(evaluation.per_object, raw, evaluation.scores, cfg)
+    return MotionMetricsResult(
+        breakdowns=breakdowns, summary=summarize(breakdowns), per_object=evaluation.per_object, config=cfg
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class PrecisionRecallCurve:
+    """The PR curve of one (object type, measurement step, trajectory bucket), as AP sees it (spec §5.3).
+
+    recall, precision: (n,) float32, one point per pooled sample in ranking order (confidence descending,
+    FPs first on ties). num_trajectories is the bucket's GT count, ``ap`` its average precision.
+    """
+
+    object_type: str
+    measurement_step: int
+    trajectory_type: str
+    soft: bool
+    num_trajectories: int
+    recall: np.ndarray
+    precision: np.ndarray
+    ap: float
+
+
+def precision_recall_curves(
+    evaluation: UnitEvaluation, config: MotionMetricsConfig | None = None, *, soft: bool = False
+) -> list[PrecisionRecallCurve]:
+    """Every non-empty bucket's PR curve, per reported (object type, step), in breakdown order."""
+    from kemp_metrics.womd import _kernels
+
+    cfg = config or MotionMetricsConfig()
+    per = evaluation.per_object
+    codes_all = evaluation.soft_map_codes if soft else evaluation.map_codes
+    curves = []
+    for t in BREAKDOWN_TYPES:
+        sel_t = per.object_type == t
+        if not sel_t.any():
+            continue
+        for j, m in enumerate(cfg.measurement_steps):
+            for b in TrajectoryType:
+                sel = sel_t & (per.trajectory_type == b) & evaluation.ap_defined[:, j]
+                codes = codes_all[sel, j]
+                has = codes >= 0
+                if not has.any():
+                    continue  # §5.4: a bucket without samples is skipped
+                conf = evaluation.scores[sel][has]
+                tp = codes[has] == 1
+                order = np.lexsort((tp, -conf))
+                tp_sorted = np.ascontiguousarray(tp[order])
+                num_gt = int(sel.sum())
+                count = np.cumsum(tp_sorted).astype(np.float32)
+                precision = count / np.arange(1, tp_sorted.size + 1, dtype=np.float32)
+                recall = count / np.float32(num_gt)
+                curves.append(
+                    PrecisionRecallCurve(
+                        object_type=OBJECT_TYPE_NAMES[t],
+                        measurement_step=int(m),
+                        trajectory_type=TrajectoryType(b).name,
+                        soft=soft,
+                        num_trajectories=num_gt,
+                        recall=recall,
+                        precision=precision,
+                        ap=float(_kernels.average_precision_sorted(tp_sorted, num_gt)),
+                    )
+                )
+    return curves

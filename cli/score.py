@@ -1,0 +1,137 @@
+"""`kemp-score`: score motion predictions with the official metrics (WOMD, Argoverse 1, Argoverse 2)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from kemp_cli._common import fail_on_error
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="kemp")
+@click.argument("predictions", type=click.Path(path_type=Path))
+@click.argument("more_ground_truth", nargs=-1, type=click.Path(path_type=Path), metavar="[GT...]")
+@click.option("--ground-truth", "-g", "ground_truth", multiple=True, type=click.Path(path_type=Path),
+              help="Ground truth: raw WOMD scenario TFRecord files or folders, or a kemp-preprocess shard folder "
+                   "(repeatable; further paths may follow the predictions, e.g. from a shell glob).")
+@click.option("--dataset", type=click.Choice(["womd", "av1", "av2"]), default="womd", show_default=True,
+              help="Dataset whose metrics to compute (av1/av2: the ground truth is raw AV1 CSVs / AV2 scenario "
+                   "folders or their shard folders).")
+@click.option("--task", type=click.Choice(["single", "multi"]), default="single", show_default=True,
+              help="av2 only: the single-agent (focal track) or the multi-world (focal + scored tracks) metrics.")
+@click.option("--map-dir", type=click.Path(path_type=Path),
+              help="av1 only: the release's map_files folder; adds the DAC from its drivable-area rasters.")
+@click.option("--dac", is_flag=True, help="av2 only: add the DAC from each scenario's drivable areas (raw folders).")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write the metrics as JSON.")
+@click.option("--per-agent", type=click.Path(path_type=Path), help="Write per-agent values as Parquet.")
+@click.option("--pr-curves", type=click.Path(path_type=Path),
+              help="Write a PNG of the precision-recall curves per bucket (needs the 'viz' extra).")
+@click.option("--allow-missing", is_flag=True,
+              help="Score what is present when scenarios or agents have no prediction, and report them.")
+@click.option("--rules", type=click.Choice(["current", "2021"]), default="current", show_default=True,
+              help="Trajectory-type rules for the mAP buckets: the current release, or the 2021-2023 challenges.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes decoding and scoring raw TFRecord files [default: one per core for large inputs].")
+@click.option("--quiet", "-q", is_flag=True, help="No progress line.")
+def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: tuple[Path, ...], dataset: str,
+         task: str, map_dir: Path | None, dac: bool, json_path: Path | None, per_agent: Path | None,
+         pr_curves: Path | None, allow_missing: bool, rules: str, workers: int | None, quiet: bool) -> None:
+    """Score PREDICTIONS against the ground truth: Parquet; WOMD also a MotionChallengeSubmission or a .tar.gz of
+    them; AV2 also a ChallengeSubmission parquet.
+
+    \b
+    Examples:
+      kemp-score preds.parquet --ground-truth /data/womd/validation
+      kemp-score submission.tar.gz -g shards/val --json val.json --per-agent val_agents.parquet
+      kemp-score av1_preds.parquet --dataset av1 -g av1/val/data --map-dir map_files
+      kemp-score challenge_submission.parquet --dataset av2 -g av2/val --task multi
+    """
+    from kemp_metrics.report import format_table, plot_pr_curves, write_json, write_per_agent
+    from kemp_metrics.score import score_womd
+    from kemp_metrics.womd import MotionMetricsConfig
+
+    paths = [*ground_truth, *more_ground_truth]
+    if not paths:
+        raise click.UsageError("give the ground truth with --ground-truth PATH")
+    if dataset != "womd":
+        _score_argoverse(predictions, paths, dataset, task, map_dir, dac, json_path, per_agent, allow_missing,
+                         quiet, womd_only={"--pr-curves": pr_curves is not None, "--rules": rules != "current",
+                                           "--workers": workers is not None})
+        return
+    argoverse_only = {"--task": task != "single", "--map-dir": map_dir is not None, "--dac": dac}
+    if any(argoverse_only.values()):
+        raise click.UsageError(f"{', '.join(k for k, v in argoverse_only.items() if v)}: Argoverse options "
+                               f"(--dataset av1/av2)")
+    with fail_on_error():
+        if pr_curves is not None:
+            try:
+                import matplotlib  # noqa: F401 - fail before the long part
+            except ImportError:
+                raise RuntimeError(
+                    "--pr-curves needs matplotlib, the optional 'viz' extra: pip install 'kemp[viz]'"
+                ) from None
+        config = MotionMetricsConfig(trajectory_rules=rules)  # type: ignore[arg-type]
+        progress = None
+        if not quiet and sys.stderr.isatty():
+            def progress(n: int) -> None:
+                click.echo(f"\rground truth: {n} scenarios", err=True, nl=False)
+        result = score_womd(predictions, paths, config=config, allow_missing=allow_missing, workers=workers,
+                            progress=progress)
+        if progress is not None:
+            click.echo("\r\033[K", err=True, nl=False)
+        if json_path is not None:
+            write_json(result, json_path)
+        if per_agent is not None:
+            write_per_agent(result, per_agent)
+        if pr_curves is not None:
+            plot_pr_curves(result, pr_curves)
+    click.echo(format_table(result))
+    n_units = result.evaluation.num_units
+    what = "objects" if result.kind == "marginal" else "joint predictions"
+    reported = result.metrics.summary["num_objects"]
+    click.echo(f"scored {n_units} {what} in {len(result.scenario_ids)} scenarios, {reported} of them vehicles, "
+               f"pedestrians or cyclists (trajectory rules: {rules}; ranking metric: summary soft mAP)")
+    if result.missing:
+        click.echo(f"missing (not scored): {result.missing.describe()}", err=True)
+
+
+def _score_argoverse(predictions: Path, paths: list[Path], dataset: str, task: str, map_dir: Path | None, dac: bool,
+                     json_path: Path | None, per_agent: Path | None, allow_missing: bool, quiet: bool,
+                     womd_only: dict[str, bool]) -> None:
+    """--dataset av1 / av2: `kemp_metrics.argoverse.score.score_argoverse`, its table, JSON and per-agent file."""
+    given = [k for k, v in womd_only.items() if v]
+    if given:
+        raise click.UsageError(f"{', '.join(given)}: WOMD options, not for --dataset {dataset}")
+    if dataset == "av1" and (task != "single" or dac):
+        raise click.UsageError("--task multi and --dac are for av2 (av1: --map-dir adds the DAC)")
+    if dataset == "av2" and map_dir is not None:
+        raise click.UsageError("--map-dir is for av1 (av2: --dac reads each scenario's map JSON)")
+    from kemp_metrics.argoverse.score import format_table, score_argoverse, write_json, write_per_agent
+
+    with fail_on_error():
+        progress = None
+        if not quiet and sys.stderr.isatty():
+            def progress(n: int) -> None:
+                if n % 100 == 0:
+                    click.echo(f"\rground truth: {n} scenarios", err=True, nl=False)
+        result = score_argoverse(predictions, paths, dataset=dataset, task=task, map_dir=map_dir,  # type: ignore[arg-type]
+                                 dac=dac or None, allow_missing=allow_missing, progress=progress)
+        if progress is not None:
+            click.echo("\r\033[K", err=True, nl=False)
+        if json_path is not None:
+            write_json(result, json_path)
+        if per_agent is not None:
+            write_per_agent(result, per_agent)
+    click.echo(format_table(result))
+    what = "scored agents" if task == "single" else "scored actors"
+    click.echo(f"scored {len(result.track_id)} {what} in {len(set(result.scenario_id))} scenarios ({dataset}, "
+               f"{'single-agent' if task == 'single' else 'multi-world'}; miss threshold 2 m)")
+    if result.missing:
+        click.echo(f"missing (not scored): {result.missing.describe()}", err=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,317 @@
+"""`score_argoverse`: a predictions file + ground truth → the Argoverse metrics (what kemp-score runs).
+
+The predictions are read and validated first (`predictions.py`); the ground truth then streams scenario by
+scenario (`ground_truth.py`) and only the scored agents' futures of predicted scenarios are kept (a few
+hundred bytes each), so memory is bounded by the predictions. Every predicted agent must be a scored agent
+of its scenario; every scored agent must be predicted (unless ``allow_missing``, which scores what is there
+and reports the rest).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kemp_metrics.argoverse.config import Dataset, ForecastingConfig
+from kemp_metrics.argoverse.ground_truth import Task, iter_argoverse_ground_truth
+from kemp_metrics.argoverse.metrics import (
+    DrivablePolygons,
+    DrivableRaster,
+    DrivableRasters,
+    ForecastingMetrics,
+    GroundTruthFutures,
+    MultiWorldMetrics,
+    WorldForecasts,
+    compute_forecasting_metrics,
+    compute_multi_world_metrics,
+)
+from kemp_metrics.argoverse.predictions import ArgoversePredictions, read_argoverse_predictions
+from kemp_metrics.errors import GroundTruthError, PredictionError
+
+__all__ = ["ArgoverseMissing", "ArgoverseScoreResult", "format_table", "score_argoverse", "write_json",
+           "write_per_agent"]
+
+MAX_LISTED = 5
+
+
+def _listed(items: Sequence, total: int | None = None) -> str:
+    total = len(items) if total is None else total
+    shown = ", ".join(str(x) for x in list(items)[:MAX_LISTED])
+    return shown if total <= MAX_LISTED else f"{shown}, … ({total} in all)"
+
+
+@dataclass(frozen=True)
+class ArgoverseMissing:
+    """What the ground truth scores but the predictions lack: scenario ids, and (scenario, track) agents of
+    predicted scenarios."""
+
+    scenarios: tuple[str, ...] = ()
+    agents: tuple[tuple[str, str], ...] = ()
+
+    def __bool__(self) -> bool:
+        return bool(self.scenarios or self.agents)
+
+    def describe(self) -> str:
+        parts = []
+        if self.scenarios:
+            parts.append(f"{len(self.scenarios)} scenario(s) ({_listed([repr(s) for s in self.scenarios])})")
+        if self.agents:
+            parts.append(f"{len(self.agents)} agent(s) ({_listed([f'{s!r} track {t!r}' for s, t in self.agents])})")
+        return " and ".join(parts) if parts else "nothing"
+
+    def to_dict(self) -> dict:
+        return {"num_scenarios": len(self.scenarios), "num_agents": len(self.agents),
+                "scenarios": list(self.scenarios),
+                "agents": [{"scenario_id": s, "track_id": t} for s, t in self.agents]}
+
+
+@dataclass(frozen=True, eq=False)
+class ArgoverseScoreResult:
+    """The metrics and what is needed to report them per agent.
+
+    metrics: `ForecastingMetrics` (task "single") or `MultiWorldMetrics` (task "multi").
+    scenario_id, track_id: (U,) the scored agents, in the metrics' row order (sorted by scenario, track).
+    """
+
+    dataset: Dataset
+    task: Task
+    metrics: ForecastingMetrics | MultiWorldMetrics
+    scenario_id: tuple[str, ...]
+    track_id: tuple[str, ...]
+    missing: ArgoverseMissing
+    num_ground_truth_scenarios: int
+    predictions_source: str
+
+    def to_dict(self) -> dict:
+        out = self.metrics.to_dict()
+        if self.missing:
+            out["missing"] = self.missing.to_dict()
+        return out
+
+    def per_agent_table(self):  # noqa: ANN201 - pyarrow.Table
+        """One row per scored agent: scenario_id, track_id and, per K, its values (``<name>_k<K>``)."""
+        import pyarrow as pa
+
+        cols: dict[str, object] = {"scenario_id": pa.array(self.scenario_id, pa.string()),
+                                   "track_id": pa.array(self.track_id, pa.string())}
+        if isinstance(self.metrics, ForecastingMetrics):
+            for v in self.metrics.per_agent:
+                names = ["best_mode", "min_ade", "min_fde", "miss"]
+                if not np.isnan(v.probability).all():
+                    names += ["probability", "brier_min_ade", "brier_min_fde"]
+                    if self.metrics.config.p_metrics:
+                        names += ["p_min_ade", "p_min_fde", "p_miss"]
+                if not np.isnan(v.dac).all():
+                    names.append("dac")
+                for name in names:
+                    cols[f"{name}_k{v.k}"] = pa.array(getattr(v, name))
+        else:
+            offsets = np.searchsorted(np.asarray(self.scenario_id, dtype=object),
+                                      np.asarray(sorted(set(self.scenario_id)), dtype=object))
+            counts = np.diff(np.r_[offsets, len(self.scenario_id)])
+            for v in self.metrics.per_scenario:
+                cols[f"best_world_k{v.k}"] = pa.array(np.repeat(v.best_world, counts))
+                for name in ("actor_ade", "actor_fde", "actor_miss", "actor_collided"):
+                    cols[f"{name[6:]}_k{v.k}"] = pa.array(getattr(v, name))
+        return pa.table(cols)
+
+
+# ------------------------------------------------------------------------------------------------
+# Scoring
+# ------------------------------------------------------------------------------------------------
+def _rasters(map_dir: str | os.PathLike[str], cities: list[str]) -> DrivableRasters:
+    names = sorted(set(cities))
+    if "" in names:
+        raise GroundTruthError("the DAC needs each sequence's city: give the raw AV1 CSVs as ground truth "
+                               "(shard folders do not record the city)")
+    rasters = tuple(DrivableRaster.from_map_dir(map_dir, c) for c in names)
+    return DrivableRasters(rasters, np.array([names.index(c) for c in cities], np.int64))
+
+
+def score_argoverse(
+    predictions: str | os.PathLike[str] | ArgoversePredictions,
+    ground_truth_paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
+    *,
+    dataset: Dataset,
+    task: Task = "single",
+    config: ForecastingConfig | None = None,
+    map_dir: str | os.PathLike[str] | None = None,
+    dac: bool | None = None,
+    allow_missing: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> ArgoverseScoreResult:
+    """Score Argoverse predictions against the ground truth.
+
+    predictions: the project's Parquet or an AV2 ChallengeSubmission (`read_argoverse_predictions`), or
+        already-read `ArgoversePredictions`.
+    ground_truth_paths: shard folders, raw files or raw folders (`ground_truth.py`).
+    dataset: "av1" or "av2". task: "single" (AV1; AV2 single-agent) or "multi" (AV2 multi-world).
+    config: default `ForecastingConfig.for_dataset(dataset)` (K = 6 and 1, miss threshold 2 m).
+    map_dir: AV1 only, the release's ``map_files`` folder: the DAC from its drivable-area rasters.
+    dac: AV2: compute the DAC from each scenario's drivable-area polygons (raw scenario folders only; not an
+        official AV2 metric). Default: AV1 with a map_dir, AV2 no.
+    allow_missing: score what is predicted when scenarios or scored agents have no prediction (reported in
+        ``missing``); otherwise that is an error.
+    progress: called with the number of ground-truth scenarios seen so far.
+    """
+    if dataset not in ("av1", "av2"):
+        raise PredictionError(f"dataset must be 'av1' or 'av2', not {dataset!r}")
+    config = config or ForecastingConfig.for_dataset(dataset)
+    if config.dataset != dataset:
+        raise PredictionError(f"config is for {config.dataset}, scoring {dataset}")
+    if dac is None:
+        dac = dataset == "av1" and map_dir is not None
+    if dac and dataset == "av1" and map_dir is None:
+        raise GroundTruthError("the AV1 DAC needs the drivable-area rasters: give map_dir (the release's map_files)")
+    if dataset == "av2" and map_dir is not None:
+        raise GroundTruthError("map_dir is for AV1; the AV2 DAC reads each scenario's map JSON (dac=True)")
+    if dac and task == "multi":
+        raise GroundTruthError("the DAC is defined for the single-agent task only")
+    preds = predictions if isinstance(predictions, ArgoversePredictions) else \
+        read_argoverse_predictions(predictions, dataset)
+    if preds.dataset != dataset:
+        raise PredictionError(f"{preds.source}: {preds.dataset} predictions, scoring {dataset}")
+    horizon_steps = config.num_future_steps
+    index_of = {sid: i for i, sid in enumerate(preds.scenario_ids)}
+
+    gt_seen: dict[str, str] = {}
+    found = np.zeros(len(preds.scenario_ids), np.bool_)
+    row_gt: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    row_city: dict[int, str] = {}
+    scenario_map: dict[int, object] = {}
+    unknown: list[str] = []
+    num_unknown = 0
+    missing_agents: list[tuple[str, str]] = []
+    missing_scenarios: list[str] = []
+    n_seen = 0
+    gt_items = iter_argoverse_ground_truth(ground_truth_paths, dataset, task=task,
+                                           scenario_ids=preds.scenario_ids, with_map=bool(dac and dataset == "av2"))
+    for item in gt_items:
+        sid = item.scenario_id
+        if sid in gt_seen:
+            raise GroundTruthError(f"{item.source}: scenario {sid!r} appears twice in the ground truth (also in "
+                                   f"{gt_seen[sid]})")
+        gt_seen[sid] = item.source
+        n_seen += 1
+        if progress is not None:
+            progress(n_seen)
+        s = index_of.get(sid)
+        if s is None:
+            missing_scenarios.append(sid)
+            continue
+        found[s] = True
+        scored = item.scored_names
+        rows = preds.agents_of(s)
+        predicted = {preds.track_ids[r]: r for r in range(rows.start, rows.stop)}
+        names = item.tracks.track_name
+        for tid in predicted:
+            if tid not in scored:
+                num_unknown += 1
+                if len(unknown) < MAX_LISTED:
+                    role = "is not scored" if tid in names else "is not a track of the scenario"
+                    unknown.append(f"{sid!r} track {tid!r} ({role})")
+        missing_agents.extend((sid, t) for t in scored if t not in predicted)
+        xy, valid = item.future(item.scored, horizon_steps)  # also fails on a test split (no future)
+        for j, t in enumerate(scored):
+            r = predicted.get(t)
+            if r is not None:
+                row_gt[r] = (xy[j], valid[j])
+                row_city[r] = item.city
+        scenario_map[s] = item.map
+    if num_unknown:
+        what = ("the single-agent metrics score only the AV1 AGENT / the AV2 focal track" if task == "single"
+                else "the multi-world metrics score the focal and SCORED_TRACK tracks")
+        raise PredictionError(f"{preds.source}: {num_unknown} predicted agent(s) not scored ({what}): "
+                              f"{_listed(unknown, num_unknown)}")
+    if not found.all():
+        extra = [preds.scenario_ids[i] for i in np.flatnonzero(~found)]
+        raise PredictionError(f"{preds.source}: {len(extra)} predicted scenario(s) not in the ground truth: "
+                              f"{_listed([repr(s) for s in extra])}")
+    missing = ArgoverseMissing(tuple(missing_scenarios), tuple(missing_agents))
+    if missing and not allow_missing:
+        raise PredictionError(f"{preds.source}: no prediction for {missing.describe()} of the ground truth "
+                              f"(allow_missing scores what is there)")
+    if not row_gt:
+        raise PredictionError(f"{preds.source}: no predicted agent is in the ground truth; nothing to score")
+    rows = np.array(sorted(row_gt), np.int64)
+    gt = GroundTruthFutures(np.stack([row_gt[r][0] for r in rows]), np.stack([row_gt[r][1] for r in rows]))
+    scen = preds.agent_scenario[rows]
+    if task == "single":
+        drivable = None
+        if dac and dataset == "av1":
+            drivable = _rasters(map_dir, [row_city[r] for r in rows])
+        elif dac:
+            order = sorted(scenario_map)
+            if any(scenario_map[s] is None for s in order):
+                raise GroundTruthError("the AV2 DAC needs each scenario's map: give raw scenario folders as "
+                                       "ground truth (shard folders do not hold the drivable areas)")
+            drivable = DrivablePolygons.from_map_features([scenario_map[s] for s in order],
+                                                          np.searchsorted(np.array(order), scen))
+        metrics: ForecastingMetrics | MultiWorldMetrics = compute_forecasting_metrics(
+            preds.forecasts(rows), gt, config, drivable=drivable)
+    else:
+        starts = np.flatnonzero(np.r_[True, scen[1:] != scen[:-1]])
+        first = rows[starts]
+        worlds = WorldForecasts(
+            preds.trajectories[rows], np.r_[starts, len(rows)].astype(np.int64),
+            None if preds.probabilities is None else preds.probabilities[first], preds.num_modes[first])
+        metrics = compute_multi_world_metrics(worlds, gt, config)
+    return ArgoverseScoreResult(
+        dataset=dataset, task=task, metrics=metrics,
+        scenario_id=tuple(preds.scenario_ids[s] for s in scen), track_id=tuple(preds.track_ids[r] for r in rows),
+        missing=missing, num_ground_truth_scenarios=n_seen, predictions_source=preds.source,
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# Reports
+# ------------------------------------------------------------------------------------------------
+_SINGLE = (("minADE", "min_ade"), ("minFDE", "min_fde"), ("MR", "miss_rate"), ("brier-minFDE", "brier_min_fde"),
+           ("brier-minADE", "brier_min_ade"), ("p-minADE", "p_min_ade"), ("p-minFDE", "p_min_fde"),
+           ("p-MR", "p_miss_rate"), ("DAC", "dac"))
+_MULTI = (("avgMinADE", "avg_min_ade"), ("avgMinFDE", "avg_min_fde"), ("actorMR", "actor_miss_rate"),
+          ("actorCR", "actor_collision_rate"), ("avgBrierMinFDE", "avg_brier_min_fde"))
+
+
+def format_table(result: ArgoverseScoreResult | ForecastingMetrics | MultiWorldMetrics) -> str:
+    """One row per K with the computed metrics (columns that were not computed are left out)."""
+    metrics = result.metrics if isinstance(result, ArgoverseScoreResult) else result
+    rows = [b.to_dict() for b in metrics.breakdowns]
+    spec = _SINGLE if isinstance(metrics, ForecastingMetrics) else _MULTI
+    cols = [(label, key) for label, key in spec if any(key in r for r in rows)]
+    count = "num_objects" if isinstance(metrics, ForecastingMetrics) else "num_actors"
+    header = ["K", *(c[0] for c in cols), "objects" if count == "num_objects" else "actors"]
+    body = [[str(r["k"]), *(f"{r[k]:.4f}" if k in r else "" for _, k in cols), str(r[count])] for r in rows]
+    widths = [max(len(header[i]), *(len(b[i]) for b in body)) for i in range(len(header))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(line, widths, strict=True)) for line in [header, *body]]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def write_json(result: ArgoverseScoreResult, path: str | os.PathLike[str]) -> Path:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_per_agent(result: ArgoverseScoreResult, path: str | os.PathLike[str]) -> Path:
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        pq.write_table(result.per_agent_table(), tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

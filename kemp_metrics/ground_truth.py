@@ -1,0 +1,280 @@
+"""What scoring needs of the ground truth: per-scenario `ScenarioTracks`, from raw files or from shards.
+
+A ground-truth path is one of:
+
+- a shard folder written by ``kemp-preprocess`` (it has a ``manifest.json``): the ``tracks-*.parquet``
+  tables written beside the shards are read back with `kemp_data.shards.tracks.iter_scenario_tracks`;
+- a raw WOMD Scenario TFRecord file, or a folder of them (``*.tfrecord``, ``*.tfrecord-*``), read with
+  `kemp_data.womd.read_womd_file` and reduced with `ScenarioTracks.from_scene`.
+
+Both go through `ScenarioTracks`, so the two give identical numbers. Scenarios stream one at a time, and
+only the tracks of the requested scenarios are kept: memory is bounded by a file, never by the dataset.
+`map_ground_truth` runs a consumer over each raw file in worker processes (kemp-score evaluates each file's
+units where it was decoded, so only small per-unit results travel back).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Callable, Collection, Container, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, TypeVar
+
+from kemp_metrics.errors import GroundTruthError
+
+T = TypeVar("T")
+
+__all__ = [
+    "GroundTruthItem",
+    "GroundTruthSource",
+    "WorkerPool",
+    "iter_ground_truth",
+    "load_scenario_tracks",
+    "map_ground_truth",
+    "resolve_ground_truth",
+]
+
+MANIFEST = "manifest.json"
+# Raw input files taken from a folder (the same as kemp-preprocess: kemp_data.womd.PATTERNS).
+RAW_PATTERNS = ("*.tfrecord", "*.tfrecord-*")
+
+
+@dataclass(frozen=True)
+class GroundTruthSource:
+    """One resolved input: a shard folder or a raw WOMD TFRecord file."""
+
+    path: Path
+    kind: Literal["shards", "womd-tfrecord"]
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruthItem:
+    """One ground-truth scenario. ``tracks`` is None when the scenario was not requested."""
+
+    scenario_id: str
+    source: str  # the file or shard folder it came from (for messages)
+    tracks: object | None  # kemp_data.shards.tracks.ScenarioTracks
+
+
+def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[GroundTruthSource]:
+    """Expand the given paths (shard folders, raw folders, raw files) into sources, in the given order."""
+    if not paths:
+        raise GroundTruthError("no ground-truth path given")
+    sources: list[GroundTruthSource] = []
+    seen: set[Path] = set()
+    for item in paths:
+        p = Path(item)
+        if p.is_dir():
+            if (p / MANIFEST).is_file():
+                found = [GroundTruthSource(p, "shards")]
+            else:
+                files = sorted(
+                    f for pat in RAW_PATTERNS for f in p.glob(pat) if f.is_file() and not f.name.startswith(".")
+                )
+                if not files:
+                    raise GroundTruthError(
+                        f"{p}: neither a shard folder (no {MANIFEST}) nor a folder of WOMD TFRecord files "
+                        f"({', '.join(RAW_PATTERNS)})"
+                    )
+                found = [GroundTruthSource(f, "womd-tfrecord") for f in dict.fromkeys(files)]
+        elif p.is_file():
+            if p.name == MANIFEST:
+                found = [GroundTruthSource(p.parent, "shards")]
+            else:
+                found = [GroundTruthSource(p, "womd-tfrecord")]
+        else:
+            raise GroundTruthError(f"{p}: no such ground-truth file or folder")
+        for src in found:
+            key = src.path.resolve()
+            if key not in seen:
+                seen.add(key)
+                sources.append(src)
+    return sources
+
+
+# ------------------------------------------------------------------------------------------------
+# Streaming, in this process or in worker processes (one raw file per task)
+# ------------------------------------------------------------------------------------------------
+def _iter_womd_file(path: str, wanted: Container[str] | None) -> Iterator[GroundTruthItem]:
+    """Every scenario of one raw file; tracks only for the wanted ones (None: all)."""
+    from kemp_data.shards.tracks import ScenarioTracks
+    from kemp_data.womd import read_womd_file
+
+    for rec in read_womd_file(path):
+        sid = rec.scene.scenario_id
+        keep = wanted is None or sid in wanted
+        yield GroundTruthItem(sid, path, ScenarioTracks.from_scene(rec.scene) if keep else None)
+
+
+def _iter_shards(folder: Path, wanted: Container[str] | None) -> Iterator[GroundTruthItem]:
+    from kemp_data.shards.reader import ShardError
+    from kemp_data.shards.tracks import iter_scenario_tracks
+
+    try:
+        for st in iter_scenario_tracks(folder):
+            keep = wanted is None or st.scenario_id in wanted
+            yield GroundTruthItem(st.scenario_id, str(folder), st if keep else None)
+    except ShardError as exc:
+        raise GroundTruthError(str(exc)) from exc
+
+
+def _checked(items: Iterator[GroundTruthItem]) -> Iterator[GroundTruthItem]:
+    for item in items:
+        if item.tracks is not None and getattr(item.tracks, "dataset", "womd") != "womd":
+            raise GroundTruthError(f"{item.source}: scenario {item.scenario_id} is from dataset "
+                                   f"{item.tracks.dataset!r}, not WOMD")
+        yield item
+
+
+def _items(src: GroundTruthSource, wanted: Container[str] | None) -> Iterator[GroundTruthItem]:
+    if src.kind == "shards":
+        return _checked(_iter_shards(src.path, wanted))
+    return _checked(_iter_womd_file(str(src.path), wanted))
+
+
+def _init_worker() -> None:
+    import numba
+
+    numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
+    # Import what every task needs while the caller is still busy (e.g. reading its predictions).
+    import kemp_data.shards.tracks  # noqa: F401
+    import kemp_data.womd  # noqa: F401
+    import kemp_metrics.womd.metrics  # noqa: F401
+
+
+def _noop() -> None:
+    return None
+
+
+def _work(consume: Callable, wanted: Container[str] | None, path: str):  # noqa: ANN202
+    return consume(_checked(_iter_womd_file(path, wanted)))
+
+
+class WorkerPool:
+    """Worker processes for raw files ("spawn" start method), started at once.
+
+    Create it early: the processes start (interpreter, imports) while the caller does other work. A script
+    that uses it needs the usual ``if __name__ == "__main__":`` guard, as with any spawned processes.
+    """
+
+    def __init__(self, workers: int) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.workers = max(1, int(workers))
+        # spawn, not fork: this process may already run numba's and Arrow's thread pools.
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_init_worker)
+        for _ in range(self.workers):  # each submit starts one more process
+            self._pool.submit(_noop)
+
+    def submit(self, fn: Callable, *args):  # noqa: ANN202 - a concurrent.futures.Future
+        return self._pool.submit(fn, *args)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def default_workers(sources: Sequence[GroundTruthSource]) -> int:
+    """Worker processes for raw files: one per core, up to one per file; none for small inputs."""
+    raw = [s.path for s in sources if s.kind == "womd-tfrecord"]
+    if len(raw) < 2 or sum(p.stat().st_size for p in raw) < 256 * 2**20:
+        return 1  # starting a process costs more than decoding a few hundred MB
+    return max(1, min(os.cpu_count() or 1, len(raw)))
+
+
+def _wanted(scenario_ids: Collection[str] | Container[str] | None) -> Container[str] | None:
+    if scenario_ids is None or isinstance(scenario_ids, frozenset | set):
+        return scenario_ids
+    if isinstance(scenario_ids, Collection):
+        return frozenset(scenario_ids)
+    return scenario_ids  # any container with a fast `in` (e.g. one that loads itself in a worker)
+
+
+def map_ground_truth(
+    paths: Sequence[str | os.PathLike[str]],
+    consume: Callable[[Iterator[GroundTruthItem]], T],
+    *,
+    scenario_ids: Collection[str] | Container[str] | None = None,
+    workers: int | None = 1,
+    pool: WorkerPool | None = None,
+) -> Iterator[T]:
+    """``consume(items)`` for the scenarios of each raw file and of each shard folder, in input order.
+
+    With ``workers`` > 1 (or a `WorkerPool`), raw files are consumed in worker processes, at most two files
+    per worker ahead, so memory stays bounded by a few files; ``consume`` and ``scenario_ids`` are then
+    pickled with every file's task (keep them light). Shard folders are always consumed in this process.
+    workers: None picks `default_workers` (one per core for large raw inputs).
+    """
+    sources = resolve_ground_truth(paths)
+    wanted = _wanted(scenario_ids)
+    n_raw = sum(s.kind == "womd-tfrecord" for s in sources)
+    if pool is None:
+        n_workers = default_workers(sources) if workers is None else max(1, int(workers))
+        if n_workers > 1 and n_raw > 1:
+            with WorkerPool(min(n_workers, n_raw)) as own:
+                yield from map_ground_truth(paths, consume, scenario_ids=wanted, pool=own)
+            return
+        for src in sources:
+            yield consume(_items(src, wanted))
+        return
+    pending: deque = deque()  # futures of raw files, or a shard folder's source (consumed here)
+    todo = iter(sources)
+    exhausted = False
+
+    def fill() -> None:
+        nonlocal exhausted
+        while not exhausted and len(pending) < 2 * pool.workers:
+            src = next(todo, None)
+            if src is None:
+                exhausted = True
+                return
+            pending.append(pool.submit(_work, consume, wanted, str(src.path)) if src.kind == "womd-tfrecord"
+                           else src)
+
+    fill()
+    while pending:
+        head = pending.popleft()
+        result = consume(_items(head, wanted)) if isinstance(head, GroundTruthSource) else head.result()
+        fill()
+        yield result
+
+
+def iter_ground_truth(
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    scenario_ids: Collection[str] | None = None,
+    workers: int | None = 1,
+) -> Iterator[GroundTruthItem]:
+    """Stream every ground-truth scenario of ``paths`` (see the module doc), in input order.
+
+    scenario_ids: the scenarios whose tracks are wanted; the others are still listed (with
+        ``tracks=None``) so a caller can tell which scenarios the predictions miss.
+    workers: processes decoding raw files (1: in this process, one scenario at a time; more: whole
+        files are decoded ahead in workers, see `map_ground_truth`).
+    """
+    sources = resolve_ground_truth(paths)
+    n_workers = default_workers(sources) if workers is None else max(1, int(workers))
+    if n_workers <= 1:
+        wanted = frozenset(scenario_ids) if scenario_ids is not None else None
+        for src in sources:
+            yield from _items(src, wanted)
+        return
+    for items in map_ground_truth(paths, list, scenario_ids=scenario_ids, workers=n_workers):
+        yield from items
+
+
+def load_scenario_tracks(
+    paths: Sequence[str | os.PathLike[str]], scenario_ids: Collection[str] | None = None
+) -> list:
+    """The ScenarioTracks of ``paths`` (only ``scenario_ids`` if given), in memory. For small inputs."""
+    return [it.tracks for it in iter_ground_truth(paths, scenario_ids=scenario_ids, workers=1)
+            if it.tracks is not None]
