@@ -504,7 +504,7 @@ def match_scenario(preds: PredictionSet, scenario_index: int, tracks) -> tuple[S
 
 
 def _finite_states(tracks) -> np.ndarray:  # noqa: ANN001
-    """(A, T, 7) float32 with non-finite values at invalid steps replaced by 0.
+    """(A, T, 7) states (as stored: float64 or float32) with non-finite values at invalid steps replaced by 0.
 
     Invalid steps are never scored except as box sizes for overlap, where a NaN size (no intersection in the
     official code) and a zero size (no intersection here) agree.
