@@ -102,7 +102,7 @@ def _iter_womd_file(path: str, wanted: Container[str] | None) -> Iterator[Ground
     from kemp_data.shards.tracks import ScenarioTracks
     from kemp_data.womd import read_womd_file
 
-    for rec in read_womd_file(path):
+    for rec in read_womd_file(path, tracks_only=True):  # scoring needs no map: skip decoding it
         sid = rec.scene.scenario_id
         keep = wanted is None or sid in wanted
         yield GroundTruthItem(sid, path, ScenarioTracks.from_scene(rec.scene) if keep else None)

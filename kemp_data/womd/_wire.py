@@ -242,7 +242,7 @@ def _point_run(buf, q, e, tag, fill, row0, pts, scr):
 
 
 @njit
-def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f32, st_valid, ooi, ttp,
+def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f32, st_valid, ooi, ttp,
             mf_id, mf_kind, mf_sub, mf_speed, mf_npts, mf_nentry, mf_nexit, mf_nsl, pts, entry, exit_, sl,
             dyn_nls, ls_lane, ls_state, ls_stop):
     end = len(buf)
@@ -330,7 +330,7 @@ def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f
                     p = _skip(buf, p, e, w2)
             cnt[C_TTP] += 1
             pos = e
-        elif fn == 7 and wt == _WT_LEN:  # dynamic_map_states
+        elif fn == 7 and wt == _WT_LEN and not skip_map:  # dynamic_map_states
             s, e = _len(buf, pos, end)
             d = cnt[C_DYN]
             n = 0
@@ -374,7 +374,7 @@ def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f
                 dyn_nls[d] = n
             cnt[C_DYN] += 1
             pos = e
-        elif fn == 8 and wt == _WT_LEN:  # map_features
+        elif fn == 8 and wt == _WT_LEN and not skip_map:  # map_features
             s, e = _len(buf, pos, end)
             pos = e
             m = cnt[C_MF]
@@ -453,7 +453,7 @@ def _decode(buf, scr, fill, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f
     return 0
 
 
-def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str | bool]:
+def decode_scenario_arrays(payload: bytes, tracks_only: bool = False) -> dict[str, np.ndarray | int | str | bool]:
     """Decode one serialized Scenario into flat arrays (see the keys below). Raises ValueError on bad bytes."""
     buf = np.frombuffer(payload, np.uint8)
     scr = _Scratch.make()
@@ -490,13 +490,13 @@ def decode_scenario_arrays(payload: bytes) -> dict[str, np.ndarray | int | str |
         "lane_state_stop_point": (C_LS, (3,), np.float64),
     }
     empty = [np.empty((0, *shape), dtype) for _, shape, dtype in spec.values()]
-    _decode(buf, scr, False, cnt, sc, *empty)
+    _decode(buf, scr, False, tracks_only, cnt, sc, *empty)
     n = cnt.copy()
     cnt[:] = 0
     sc[:] = 0
     # np.empty is safe: the decoder writes every field of every row (defaults included)
     out: dict[str, Any] = {k: np.empty((n[c], *shape), dtype) for k, (c, shape, dtype) in spec.items()}
-    _decode(buf, scr, True, cnt, sc, *out.values())
+    _decode(buf, scr, True, tracks_only, cnt, sc, *out.values())
     out = {k: out[k][: cnt[c]] for k, (c, _, _) in spec.items()}
     # objects_of_interest is int32 on the wire: protobuf keeps the low 32 bits of the varint, as for track ids.
     out["objects_of_interest"] = out["objects_of_interest"].astype(np.int32).astype(np.int64)

@@ -240,16 +240,24 @@ def looks_like_tf_example(payload: bytes) -> bool:
                                        b"scenario/id"))
 
 
-def decode_scenario(payload: bytes, decoder: Decoder = "numba") -> Scene:
-    """Decode one serialized Scenario. Raises ValueError (DecodeError, SceneError) on bad bytes."""
+def decode_scenario(payload: bytes, decoder: Decoder = "numba", *, tracks_only: bool = False) -> Scene:
+    """Decode one serialized Scenario. Raises ValueError (DecodeError, SceneError) on bad bytes.
+
+    `tracks_only` skips the map features and traffic signals (an empty map): what scoring needs, at a
+    fraction of the cost, since the map is most of a scenario's bytes.
+    """
     if decoder == "numba":
         from kemp_data.womd._wire import decode_scenario_arrays
 
-        return scene_from_arrays(decode_scenario_arrays(payload))
+        return scene_from_arrays(decode_scenario_arrays(payload, tracks_only))
     if decoder == "protobuf":
         from kemp_data.womd.proto import parse_scenario
 
-        return scene_from_proto(parse_scenario(payload))
+        msg = parse_scenario(payload)
+        if tracks_only:
+            msg.ClearField("map_features")
+            msg.ClearField("dynamic_map_states")
+        return scene_from_proto(msg)
     raise ValueError(f"unknown decoder {decoder!r} (choose 'numba' or 'protobuf')")
 
 
@@ -268,8 +276,9 @@ def read_womd_file(
     decoder: Decoder = "numba",
     skip_corrupt: bool = False,
     stats: ReadStats | None = None,
+    tracks_only: bool = False,
 ) -> Iterator[SceneRecord]:
-    """Stream the scenes of one WOMD Scenario TFRecord file.
+    """Stream the scenes of one WOMD Scenario TFRecord file (`tracks_only`: without map and signals).
 
     Framing errors raise `TFRecordError`; a record that is not a valid Scenario raises `WomdFormatError`
     naming the file, the record and its byte offset (with `skip_corrupt`, such records are skipped and
@@ -290,7 +299,8 @@ def read_womd_file(
                                   f"{stats.payload_format}s; a file holds one format")
         stats.payload_format = fmt
         try:
-            scene = scene_from_tf_example(rec.payload) if is_example else decode_scenario(rec.payload, decoder)
+            scene = (scene_from_tf_example(rec.payload) if is_example
+                     else decode_scenario(rec.payload, decoder, tracks_only=tracks_only))
         except (ValueError, DecodeError, IndexError) as exc:
             if skip_corrupt:
                 stats.skipped += 1

@@ -100,3 +100,17 @@ def test_a_file_mixing_the_two_formats_is_an_error(example_file, real_womd, tmp_
     write_tfrecord(mixed, [next(read_tfrecord(example_file)).payload, scenario])
     with pytest.raises(WomdFormatError, match=r"mixed\.tfrecord: record 1 is a Scenario but earlier records"):
         list(read_womd_file(mixed))
+
+
+def test_tracks_only_decode_equals_the_full_decode_without_the_map(real_womd) -> None:  # noqa: ANN001
+    from kemp_data.womd.adapter import decode_scenario
+
+    payload = next(read_tfrecord(real_womd)).payload
+    for decoder in ("numba", "protobuf"):
+        full = decode_scenario(payload, decoder)
+        lite = decode_scenario(payload, decoder, tracks_only=True)
+        assert lite.map.num_features == 0 and len(lite.signals.step) == 0
+        assert lite.scenario_id == full.scenario_id and lite.sdc_index == full.sdc_index
+        for name in ("ids", "object_type", "position", "size", "heading", "velocity", "valid"):
+            np.testing.assert_array_equal(getattr(lite.tracks, name), getattr(full.tracks, name))
+        np.testing.assert_array_equal(lite.tracks_to_predict, full.tracks_to_predict)
