@@ -47,11 +47,12 @@ class MissingReport:
     """What the ground truth requires but the predictions lack.
 
     scenarios: ground-truth scenario ids with no prediction at all.
-    agents: (scenario id, Track.id) of tracks_to_predict agents without a prediction, in predicted scenarios.
+    agents: (scenario id, track id) of required agents without a prediction, in predicted scenarios; the track
+    id is WOMD's Track.id (int) or, for Argoverse, the dataset's own track id string.
     """
 
     scenarios: tuple[str, ...] = ()
-    agents: tuple[tuple[str, int], ...] = ()
+    agents: tuple[tuple[str, int | str], ...] = ()
 
     def __bool__(self) -> bool:
         return bool(self.scenarios or self.agents)
@@ -61,7 +62,7 @@ class MissingReport:
         if self.scenarios:
             parts.append(f"{len(self.scenarios)} scenario(s) ({listed([repr(s) for s in self.scenarios])})")
         if self.agents:
-            parts.append(f"{len(self.agents)} agent(s) ({listed([f'{s!r} track {t}' for s, t in self.agents])})")
+            parts.append(f"{len(self.agents)} agent(s) ({listed([f'{s!r} track {t!r}' for s, t in self.agents])})")
         return " and ".join(parts) if parts else "nothing"
 
     def to_dict(self) -> dict:
@@ -69,7 +70,7 @@ class MissingReport:
             "num_scenarios": len(self.scenarios),
             "num_agents": len(self.agents),
             "scenarios": list(self.scenarios),
-            "agents": [{"scenario_id": s, "track_id": int(t)} for s, t in self.agents],
+            "agents": [{"scenario_id": s, "track_id": t if isinstance(t, str) else int(t)} for s, t in self.agents],
         }
 
 

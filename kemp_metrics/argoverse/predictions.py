@@ -35,6 +35,8 @@ import numpy as np
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.argoverse.metrics import Forecasts
 from kemp_metrics.errors import PredictionError
+from kemp_metrics.predictions import MAX_LISTED
+from kemp_metrics.predictions import listed as _listed
 
 __all__ = [
     "ArgoversePredictions",
@@ -52,7 +54,6 @@ __all__ = [
 PARQUET_COLUMNS = ("scenario_id", "track_id", "x", "y")  # + optional score, mode
 CHALLENGE_COLUMNS = ("scenario_id", "track_id", "probability", "predicted_trajectory_x", "predicted_trajectory_y")
 H5_DATASET = "argoverse_forecasting"
-MAX_LISTED = 5
 
 
 def _num_points(dataset: str) -> int:
@@ -61,12 +62,6 @@ def _num_points(dataset: str) -> int:
     if dataset == "av2":
         return AV2_FUTURE_STEPS
     raise PredictionError(f"dataset must be 'av1' or 'av2', not {dataset!r}")
-
-
-def _listed(items: Sequence, total: int | None = None) -> str:
-    total = len(items) if total is None else total
-    shown = ", ".join(str(x) for x in list(items)[:MAX_LISTED])
-    return shown if total <= MAX_LISTED else f"{shown}, … ({total} in all)"
 
 
 def _rows(rows: np.ndarray) -> str:

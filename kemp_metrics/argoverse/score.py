@@ -32,42 +32,15 @@ from kemp_metrics.argoverse.metrics import (
 )
 from kemp_metrics.argoverse.predictions import ArgoversePredictions, read_argoverse_predictions
 from kemp_metrics.errors import GroundTruthError, PredictionError
+from kemp_metrics.predictions import MAX_LISTED
+from kemp_metrics.predictions import listed as _listed
+from kemp_metrics.score import MissingReport
 
 __all__ = ["ArgoverseMissing", "ArgoverseScoreResult", "format_table", "score_argoverse", "write_json",
            "write_per_agent"]
 
-MAX_LISTED = 5
-
-
-def _listed(items: Sequence, total: int | None = None) -> str:
-    total = len(items) if total is None else total
-    shown = ", ".join(str(x) for x in list(items)[:MAX_LISTED])
-    return shown if total <= MAX_LISTED else f"{shown}, … ({total} in all)"
-
-
-@dataclass(frozen=True)
-class ArgoverseMissing:
-    """What the ground truth scores but the predictions lack: scenario ids, and (scenario, track) agents of
-    predicted scenarios."""
-
-    scenarios: tuple[str, ...] = ()
-    agents: tuple[tuple[str, str], ...] = ()
-
-    def __bool__(self) -> bool:
-        return bool(self.scenarios or self.agents)
-
-    def describe(self) -> str:
-        parts = []
-        if self.scenarios:
-            parts.append(f"{len(self.scenarios)} scenario(s) ({_listed([repr(s) for s in self.scenarios])})")
-        if self.agents:
-            parts.append(f"{len(self.agents)} agent(s) ({_listed([f'{s!r} track {t!r}' for s, t in self.agents])})")
-        return " and ".join(parts) if parts else "nothing"
-
-    def to_dict(self) -> dict:
-        return {"num_scenarios": len(self.scenarios), "num_agents": len(self.agents),
-                "scenarios": list(self.scenarios),
-                "agents": [{"scenario_id": s, "track_id": t} for s, t in self.agents]}
+# One report of what is missing for every dataset (Argoverse track ids are strings).
+ArgoverseMissing = MissingReport
 
 
 @dataclass(frozen=True, eq=False)
