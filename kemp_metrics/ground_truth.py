@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Callable, Collection, Container, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import Any, Literal, TypeVar
 
 from kemp_metrics.errors import GroundTruthError
 
@@ -58,32 +58,28 @@ class GroundTruthItem:
     tracks: object | None  # kemp_data.shards.tracks.ScenarioTracks
 
 
-def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[GroundTruthSource]:
-    """Expand the given paths (shard folders, raw folders, raw files) into sources, in the given order."""
+def expand_sources(paths: Sequence[str | os.PathLike[str]], *, patterns: Sequence[str], what: str, raw_kind: str,
+                   make: Callable[[Path, str], Any] = GroundTruthSource) -> list[Any]:
+    """Expand shard folders, raw folders and raw files into sources, in the given order (each folder's files
+    sorted, duplicates dropped). Shared by every dataset; `make(path, kind)` builds the dataset's source type.
+    """
     if not paths:
         raise GroundTruthError("no ground-truth path given")
-    sources: list[GroundTruthSource] = []
+    sources: list[Any] = []
     seen: set[Path] = set()
     for item in paths:
         p = Path(item)
         if p.is_dir():
             if (p / MANIFEST).is_file():
-                found = [GroundTruthSource(p, "shards")]
+                found = [make(p, "shards")]
             else:
-                files = sorted(
-                    f for pat in RAW_PATTERNS for f in p.glob(pat) if f.is_file() and not f.name.startswith(".")
-                )
+                files = sorted({f for pat in patterns for f in p.glob(pat)
+                                if f.is_file() and not f.name.startswith(".")})
                 if not files:
-                    raise GroundTruthError(
-                        f"{p}: neither a shard folder (no {MANIFEST}) nor a folder of WOMD TFRecord files "
-                        f"({', '.join(RAW_PATTERNS)})"
-                    )
-                found = [GroundTruthSource(f, "womd-tfrecord") for f in dict.fromkeys(files)]
+                    raise GroundTruthError(f"{p}: neither a shard folder (no {MANIFEST}) nor a folder of {what}")
+                found = [make(f, raw_kind) for f in files]
         elif p.is_file():
-            if p.name == MANIFEST:
-                found = [GroundTruthSource(p.parent, "shards")]
-            else:
-                found = [GroundTruthSource(p, "womd-tfrecord")]
+            found = [make(p.parent, "shards")] if p.name == MANIFEST else [make(p, raw_kind)]
         else:
             raise GroundTruthError(f"{p}: no such ground-truth file or folder")
         for src in found:
@@ -92,6 +88,12 @@ def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[Ground
                 seen.add(key)
                 sources.append(src)
     return sources
+
+
+def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[GroundTruthSource]:
+    """Expand the given paths (shard folders, raw folders, raw files) into sources, in the given order."""
+    return expand_sources(paths, patterns=RAW_PATTERNS, what=f"WOMD TFRecord files ({', '.join(RAW_PATTERNS)})",
+                          raw_kind="womd-tfrecord")
 
 
 # ------------------------------------------------------------------------------------------------

@@ -100,30 +100,9 @@ def resolve_argoverse_ground_truth(paths: Sequence[str | os.PathLike[str]],
     patterns = AV1_PATTERNS if dataset == "av1" else AV2_PATTERNS
     what = ("AV1 forecasting CSVs (*.csv)" if dataset == "av1"
             else "AV2 scenarios (scenario_*.parquet, */scenario_*.parquet)")
-    kind = _raw_kind(dataset)
-    out: list[GroundTruthSource] = []
-    seen: set[Path] = set()
-    for item in paths:
-        p = Path(item)
-        if p.is_dir():
-            if (p / MANIFEST).is_file():
-                found = [GroundTruthSource(p, "shards")]
-            else:
-                files = sorted({f for pat in patterns for f in p.glob(pat)
-                                if f.is_file() and not f.name.startswith(".")})
-                if not files:
-                    raise GroundTruthError(f"{p}: neither a shard folder (no {MANIFEST}) nor a folder of {what}")
-                found = [GroundTruthSource(f, kind) for f in files]
-        elif p.is_file():
-            found = [GroundTruthSource(p.parent, "shards")] if p.name == MANIFEST else [GroundTruthSource(p, kind)]
-        else:
-            raise GroundTruthError(f"{p}: no such ground-truth file or folder")
-        for src in found:
-            key = src.path.resolve()
-            if key not in seen:
-                seen.add(key)
-                out.append(src)
-    return out
+    from kemp_metrics.ground_truth import expand_sources
+
+    return expand_sources(paths, patterns=patterns, what=what, raw_kind=_raw_kind(dataset), make=GroundTruthSource)
 
 
 def _scored(tracks, task: Task, source: str) -> np.ndarray:  # noqa: ANN001
