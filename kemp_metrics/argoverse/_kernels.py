@@ -22,6 +22,15 @@ njit_parallel = partial(njit, parallel=True)
 
 
 @njit
+def _renormalised(probs, row, order, n, pick):
+    """probs[row, pick] over the sum of the top-n kept modes `order[:n]` (the official top-K renormalisation)."""
+    total = 0.0
+    for j in range(n):
+        total += probs[row, order[j]]
+    return probs[row, pick] / total
+
+
+@njit
 def rank_modes(probs, u, m, has_probs, order):
     """order[:m] = mode slots by descending probability, ties in list order (the official stable
     argsort of -p, spec §2.2 step 2); list order without probabilities."""
@@ -91,13 +100,7 @@ def single_agent(traj, gt, valid, probs, has_probs, num_modes, k, horizon, best_
         best_mode[u] = s
         fde[u] = best_f
         ade[u] = masked_ade(traj, u, s, gt, valid, u, horizon)
-        if has_probs:
-            total = 0.0
-            for j in range(n):
-                total += probs[u, order[j]]
-            p_best[u] = probs[u, s] / total
-        else:
-            p_best[u] = np.nan
+        p_best[u] = _renormalised(probs, u, order, n, s) if has_probs else np.nan
 
 
 @njit_parallel
@@ -239,10 +242,4 @@ def multi_world(traj, gt, valid, probs, has_probs, num_worlds, offsets, k, horiz
                 if hit:
                     break
             actor_collided[a] = hit
-        if has_probs:
-            total = 0.0
-            for j in range(n):
-                total += probs[s, order[j]]
-            p_best[s] = probs[s, w] / total
-        else:
-            p_best[s] = np.nan
+        p_best[s] = _renormalised(probs, s, order, n, w) if has_probs else np.nan
