@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from kemp_cli._common import fail_on_error, progress_bar
+from kemp_cli._common import fail_on_error, progress_bar, sigterm_as_interrupt
 from kemp_data.scene import ObjectType
 from kemp_data.vectorize.config import VectorizeConfig
 
@@ -48,6 +48,16 @@ def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
         click.option("--skip-corrupt", is_flag=True,
                      help="Skip corrupt or truncated records (and report how many) instead of stopping."),
         click.option("--quiet", "-q", is_flag=True, help="No progress bar."),
+        click.option("--workers", "-j", type=click.IntRange(min=1), default=1, show_default=True,
+                     help="Parallel worker processes (or Ray tasks). The output is the same for any number."),
+        click.option("--resume", is_flag=True,
+                     help="Continue an interrupted run of the same command: finished shards that match their "
+                     "records (CRC-32C) are kept, the rest converted."),
+        click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+                     help="Run the workers as local processes, or as Ray tasks (pip install 'kemp[ray]')."),
+        click.option("--address", default=None, metavar="ADDR",
+                     help="With --executor ray: the Ray cluster to join (e.g. ray://head:10001 or auto); "
+                     "default: start a local Ray instance with --workers CPUs."),
     ]
     for opt in reversed(options):
         f = opt(f)
@@ -68,16 +78,18 @@ def main() -> None:
 @_vectorize_options
 def womd(inputs: tuple[Path, ...], out: Path, decoder: str, targets: str, target_types: tuple[str, ...],
          max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float,
-         max_signals: int, fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool) -> None:
+         max_signals: int, fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool,
+         executor: str, address: str | None) -> None:
     """Convert WOMD Scenario TFRecord files (or folders of them) to shards in OUT.
 
     \b
     Example:
-      kemp-preprocess womd /data/womd/validation --out shards/val
+      kemp-preprocess womd /data/womd/validation --out shards/val --workers 8
+      kemp-preprocess womd /data/womd/validation --out shards/val --workers 8 --resume   # after a crash
     """
     from kemp_data.womd import convert_womd
 
-    with fail_on_error():
+    with fail_on_error(), sigterm_as_interrupt():
         config = _config("womd", targets, target_types, max_neighbors, max_polylines, points_per_polyline,
                          break_distance, max_signals)
         from kemp_data.pipeline import expand_inputs
@@ -86,7 +98,8 @@ def womd(inputs: tuple[Path, ...], out: Path, decoder: str, targets: str, target
         total = sum(p.stat().st_size for p in expand_inputs(inputs, PATTERNS))
         with progress_bar(total, disable=quiet) as update:
             summary = convert_womd(inputs, out, config, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
-                                   decoder=decoder, progress=update)  # type: ignore[arg-type]
+                                   decoder=decoder, progress=update, workers=workers,  # type: ignore[arg-type]
+                                   executor=executor, address=address, resume=resume)
     click.echo(summary.describe())
 
 
@@ -115,7 +128,7 @@ _PER_SHARD_HELP = "Scenarios per shard: each input folder's sorted files are cut
 def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: float, targets: str,
         per_shard: int, target_types: tuple[str, ...], max_neighbors: int, max_polylines: int,
         points_per_polyline: int, break_distance: float, max_signals: int, fmt: str, overwrite: bool,
-        skip_corrupt: bool, quiet: bool) -> None:
+        skip_corrupt: bool, quiet: bool, workers: int, resume: bool, executor: str, address: str | None) -> None:
     """Convert Argoverse 1 forecasting CSVs (or folders of them) to shards in OUT.
 
     \b
@@ -124,7 +137,7 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
     """
     from kemp_data.av1 import PATTERNS, convert_av1
 
-    with fail_on_error():
+    with fail_on_error(), sigterm_as_interrupt():
         config = _config("av1", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
                          max_polylines, points_per_polyline, break_distance, max_signals)
         total = _total_bytes(inputs, PATTERNS)
@@ -135,7 +148,8 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
             summary = convert_av1(inputs, out, config, map_dir=map_dir,
                                   targets="agent" if targets == "all" else targets,  # type: ignore[arg-type]
                                   per_shard=per_shard, map_radius_m=map_radius, fmt=fmt, overwrite=overwrite,
-                                  skip_corrupt=skip_corrupt, progress=update)
+                                  skip_corrupt=skip_corrupt, progress=update, workers=workers,
+                                  executor=executor, address=address, resume=resume)
     click.echo(summary.describe())
 
 
@@ -148,7 +162,8 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
 @_shared_options
 def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, target_types: tuple[str, ...],
         max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float, max_signals: int,
-        fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool) -> None:
+        fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool, executor: str,
+        address: str | None) -> None:
     """Convert Argoverse 2 scenarios to shards in OUT.
 
     INPUTS are scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json), folders of scenario
@@ -160,7 +175,7 @@ def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, targe
     """
     from kemp_data.av2 import PATTERNS, convert_av2
 
-    with fail_on_error():
+    with fail_on_error(), sigterm_as_interrupt():
         config = _config("av2", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
                          max_polylines, points_per_polyline, break_distance, max_signals)
         total = _total_bytes(inputs, PATTERNS)
@@ -168,7 +183,8 @@ def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, targe
             summary = convert_av2(inputs, out, config,
                                   targets="focal" if targets == "all" else targets,  # type: ignore[arg-type]
                                   per_shard=per_shard, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
-                                  progress=update)
+                                  progress=update, workers=workers, executor=executor, address=address,
+                                  resume=resume)
     click.echo(summary.describe())
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from kemp_data.av2.adapter import (
@@ -37,6 +38,31 @@ def _split_folder(path: Path) -> Path:
     return path.parent.parent  # <split>/<id>/scenario_<id>.parquet
 
 
+@dataclass(frozen=True)
+class Av2Reader:
+    """Reads one AV2 scenario (parquet + the map JSON beside it) into a Scene (picklable)."""
+
+    targets: TargetMode
+    skip_corrupt: bool
+
+    def __call__(self, path: Path, stats: ReadStats, span: object = None) -> Iterator[Scene]:
+        stats.records += 1
+        try:
+            sc = parse_scenario_parquet(path)
+            stats.crc32c, stats.bytes_read = sc.crc32c, sc.num_bytes
+            mf = read_map_json(find_map_json(path.parent, sc.scenario_id))
+            scene = scene_from_scenario(sc, mf, targets=self.targets)
+        except (Av2FormatError, Av2MapError, ValueError) as exc:
+            if self.skip_corrupt:
+                stats.skipped += 1
+                stats.bytes_read = path.stat().st_size
+                return
+            if isinstance(exc, Av2FormatError | Av2MapError):
+                raise
+            raise Av2FormatError(f"{path}: {exc}") from None
+        yield scene
+
+
 def convert_av2(
     inputs: Sequence[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
@@ -48,6 +74,10 @@ def convert_av2(
     overwrite: bool = False,
     skip_corrupt: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    workers: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    resume: bool = False,
 ) -> ConversionSummary:
     """Convert AV2 scenarios to an agent-centric shard folder.
 
@@ -61,27 +91,13 @@ def convert_av2(
     if per_shard < 1:
         raise ConversionError(f"per_shard must be >= 1, not {per_shard}")
 
-    def reader(path: Path, stats: ReadStats) -> Iterator[Scene]:
-        stats.records += 1
-        try:
-            sc = parse_scenario_parquet(path)
-            stats.crc32c, stats.bytes_read = sc.crc32c, sc.num_bytes
-            mf = read_map_json(find_map_json(path.parent, sc.scenario_id))
-            scene = scene_from_scenario(sc, mf, targets=targets)
-        except (Av2FormatError, Av2MapError, ValueError) as exc:
-            if skip_corrupt:
-                stats.skipped += 1
-                stats.bytes_read = path.stat().st_size
-                return
-            if isinstance(exc, Av2FormatError | Av2MapError):
-                raise
-            raise Av2FormatError(f"{path}: {exc}") from None
-        yield scene
+    reader = Av2Reader(targets, skip_corrupt)
 
     extra = {"av2": {"targets": targets, "per_shard": per_shard, "skip_corrupt": skip_corrupt}}
     return convert(inputs, out_dir, dataset="av2", reader=reader, patterns=PATTERNS, config=config, fmt=fmt,
                    overwrite=overwrite, progress=progress, extra_manifest=extra,
-                   group=lambda files: chunk_files(files, per_shard, key=_split_folder))
+                   group=lambda files: chunk_files(files, per_shard, key=_split_folder), workers=workers,
+                   executor=executor, address=address, resume=resume)
 
 
 __all__ = [

@@ -20,6 +20,9 @@ _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
 _MASK_DELTA = 0xA282EAD8
 _CHUNK = 1 << 20
+# The most one read asks for: a file object allocates what it is asked for before reading, so a corrupt but
+# CRC-valid length near MAX_RECORD_BYTES would otherwise allocate gigabytes for a file of a few bytes.
+_MAX_READ = 16 << 20
 # A length above this is treated as corruption rather than an attempt to allocate it (WOMD records are ~1 MB).
 MAX_RECORD_BYTES = 1 << 31
 
@@ -45,6 +48,17 @@ class Record:
     payload: bytes
 
 
+@dataclass(frozen=True)
+class Span:
+    """Bytes [start, end) of a TFRecord file that begin and end at record boundaries; `first_record` is the
+    index of the record at `start`, `records` how many the span holds."""
+
+    start: int
+    end: int
+    first_record: int
+    records: int
+
+
 @dataclass
 class ReadStats:
     records: int = 0
@@ -57,11 +71,13 @@ class ReadStats:
 class _ChecksumStream:
     """Reads a binary file forward only, with a look-ahead buffer, and checksums every byte exactly once."""
 
-    def __init__(self, f: BinaryIO) -> None:
+    def __init__(self, f: BinaryIO, start: int = 0, end: int | None = None) -> None:
+        # Reads bytes [start, end) of the file (to its end when `end` is None); `f` is positioned at `start`.
         self._f = f
         self._buf = bytearray()
         self._start = 0  # read position inside self._buf
-        self._pos = 0  # file offset of self._buf[self._start]
+        self._pos = start  # file offset of self._buf[self._start]
+        self._left = end - start if end is not None else None  # bytes not yet read from the file
         self._crc = google_crc32c.Checksum()
         self._eof = False
 
@@ -75,10 +91,15 @@ class _ChecksumStream:
         del self._buf[: self._start]  # compact only when more bytes are needed
         self._start = 0
         while len(self._buf) < n and not self._eof:
-            chunk = self._f.read(max(_CHUNK, n - len(self._buf)))
+            want = min(max(_CHUNK, n - len(self._buf)), _MAX_READ)
+            if self._left is not None:
+                want = min(want, self._left)
+            chunk = self._f.read(want) if want > 0 else b""
             if not chunk:
                 self._eof = True
                 break
+            if self._left is not None:
+                self._left -= len(chunk)
             self._crc.update(chunk)
             self._buf += chunk
 
@@ -114,6 +135,7 @@ def read_tfrecord(
     *,
     skip_corrupt: bool = False,
     stats: ReadStats | None = None,
+    span: Span | None = None,
 ) -> Iterator[Record]:
     """Yield the records of a TFRecord file one at a time (constant memory: one record buffered).
 
@@ -121,12 +143,18 @@ def read_tfrecord(
     `skip_corrupt`, a record whose payload CRC fails is skipped; after a bad length CRC the reader scans
     forward to the next position whose header checks out; a truncated tail ends the file. Skips are
     counted in `stats.skipped`.
+
+    `span` reads only the records in bytes [span.start, span.end) (record boundaries found by
+    `index_tfrecord`); record indices and offsets stay those of the whole file, and `stats.crc32c` is then
+    the CRC-32C of the span's bytes (`kemp_data.io.crc.crc32c_combine` joins consecutive spans).
     """
     path = Path(path)
     stats = stats if stats is not None else ReadStats()
     with open(path, "rb") as f:
-        s = _ChecksumStream(f)
-        index = 0
+        if span is not None:
+            f.seek(span.start)
+        s = _ChecksumStream(f) if span is None else _ChecksumStream(f, span.start, span.end)
+        index = 0 if span is None else span.first_record
         while not s.at_end():
             offset = s.offset
             header = s.peek(_HEADER.size)
@@ -206,3 +234,40 @@ def write_tfrecord(path: str | os.PathLike[str], payloads: Iterable[bytes], *, o
         if tmp.exists():
             tmp.unlink()
     return n
+
+
+def index_tfrecord(path: str | os.PathLike[str]) -> list[int] | None:
+    """Byte offsets of every record of a TFRecord file, found by reading only the 12-byte headers.
+
+    Returns None when the framing is not clean (a bad length CRC, an absurd length, a truncated record):
+    such a file is then read whole, from the start, where the reader's own error handling applies.
+    Payload CRCs are not checked here (the reader checks them).
+    """
+    offsets: list[int] = []
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        pos = 0
+        while pos < size:
+            f.seek(pos)
+            header = f.read(_HEADER.size)
+            if len(header) < _HEADER.size:
+                return None
+            length, length_crc = _HEADER.unpack(header)
+            if masked_crc32c(header[:8]) != length_crc or length > MAX_RECORD_BYTES:
+                return None
+            end = pos + _HEADER.size + length + _FOOTER.size
+            if end > size:
+                return None
+            offsets.append(pos)
+            pos = end
+    return offsets
+
+
+def split_spans(offsets: list[int], size: int, pieces: int) -> list[Span]:
+    """Cut a file's records (offsets from `index_tfrecord`, file size `size`) into at most `pieces`
+    consecutive spans of nearly equal record counts, together covering the whole file."""
+    n = len(offsets)
+    pieces = max(1, min(pieces, n))
+    cuts = [round(i * n / pieces) for i in range(pieces + 1)]
+    bounds = [*offsets, size]
+    return [Span(bounds[a], bounds[b], a, b - a) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]

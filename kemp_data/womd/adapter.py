@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from kemp_data.io.tfrecord import ReadStats, read_tfrecord
+from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
 from kemp_data.scene import (
     MapFeatures,
     MapKind,
@@ -112,7 +112,8 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
     kinds_k = kinds[keep]
     subs = d["map_subtype"][keep]
     ptypes = _PTYPE_TABLE[kinds_k, np.clip(subs, 0, _PTYPE_TABLE.shape[1] - 1)]
-    speed = d["map_speed_limit"][keep].astype(np.float32)
+    with np.errstate(over="ignore"):  # a double speed limit beyond float32 becomes inf, as in scene_from_proto
+        speed = d["map_speed_limit"][keep].astype(np.float32)
     mf = MapFeatures(
         ids=d["map_id"][keep],
         kind=_KIND_TABLE[kinds_k],
@@ -192,13 +193,15 @@ def scene_from_proto(msg: Any) -> Scene:
         entry.append(list(data.entry_lanes) if member == "lane" else [])
         exit_.append(list(data.exit_lanes) if member == "lane" else [])
         controlled.append(list(data.lane) if member == "stop_sign" else [])
+    with np.errstate(over="ignore"):  # a double speed limit beyond float32 becomes inf, as in scene_from_arrays
+        speed_f32 = np.array(speeds, np.float32)
     mf = MapFeatures(
         ids=np.array(ids, np.int64),
         kind=np.array(kinds, np.int8),
         polyline_type=np.array(ptypes, np.int8),
         point_offsets=np.array(offsets, np.int64),
         points=np.array(points, np.float64).reshape(-1, 3),
-        speed_limit_mph=np.array(speeds, np.float32),
+        speed_limit_mph=speed_f32,
         entry_lanes=Ragged.from_lists(entry),
         exit_lanes=Ragged.from_lists(exit_),
         controlled_lanes=Ragged.from_lists(controlled),
@@ -277,13 +280,15 @@ def read_womd_file(
     skip_corrupt: bool = False,
     stats: ReadStats | None = None,
     tracks_only: bool = False,
+    span: Span | None = None,
 ) -> Iterator[SceneRecord]:
     """Stream the scenes of one WOMD Scenario TFRecord file (`tracks_only`: without map and signals).
 
     Framing errors raise `TFRecordError`; a record that is not a valid Scenario raises `WomdFormatError`
     naming the file, the record and its byte offset (with `skip_corrupt`, such records are skipped and
-    counted in `stats.skipped`). Files of the tf.Example release are recognised and converted too
-    (`kemp_data.womd.tf_example`); `stats.payload_format` says which format a file held.
+    counted in `stats.skipped`). `span` reads only part of the file (see `read_tfrecord`).
+    Files of the tf.Example release are recognised and converted too (`kemp_data.womd.tf_example`);
+    `stats.payload_format` says which format a file held.
     """
     from google.protobuf.message import DecodeError
 
@@ -291,7 +296,7 @@ def read_womd_file(
 
     path = Path(path)
     stats = stats if stats is not None else ReadStats()
-    for rec in read_tfrecord(path, skip_corrupt=skip_corrupt, stats=stats):
+    for rec in read_tfrecord(path, skip_corrupt=skip_corrupt, stats=stats, span=span):
         is_example = looks_like_tf_example(rec.payload)
         fmt = "tf.Example" if is_example else "Scenario"
         if stats.payload_format and stats.payload_format != fmt:

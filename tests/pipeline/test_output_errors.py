@@ -1,0 +1,117 @@
+"""A full disk, a file size limit or an unwritable output: a clear one-line error, exit 1, and no shard
+marked complete (no manifest; a previous complete folder left as it was)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from kemp_data.pipeline import ConversionError
+from kemp_data.shards.writer import crc32c_file
+from kemp_data.womd import convert_womd
+
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "womd"
+
+
+def _cli(out: Path, *extra: str, fsize: int | None = None) -> subprocess.CompletedProcess[str]:
+    """kemp-preprocess in a fresh process, optionally under a file size limit (RLIMIT_FSIZE)."""
+    code = ("import resource, signal, sys\n"
+            f"fsize = {fsize!r}\n"
+            "if fsize is not None:\n"
+            "    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG\n"
+            "    resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))\n"
+            "from kemp_cli.preprocess import main\n"
+            "sys.exit(main())\n")
+    return subprocess.run([sys.executable, "-c", code, "womd", str(FIXTURES), "--out", str(out), "-q", *extra],
+                          capture_output=True, text=True, timeout=180, check=False)
+
+
+def _one_line_error(proc: subprocess.CompletedProcess[str]) -> str:
+    assert proc.returncode == 1, (proc.stdout, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    return lines[0]
+
+
+def _intact(out: Path) -> None:
+    """A complete shard folder: every file of the manifest there with its CRC, nothing staged."""
+    manifest = json.loads((out / "manifest.json").read_text())
+    for sh in manifest["shards"]:
+        assert crc32c_file(out / sh["file"]) == sh["crc32c"]
+        assert crc32c_file(out / sh["tracks_file"]) == sh["tracks_crc32c"]
+    assert not list(out.glob(".staging-*"))
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_file_size_limit(tmp_path: Path, workers: str) -> None:
+    out = tmp_path / "out"
+    line = _one_line_error(_cli(out, "--workers", workers, fsize=60_000))
+    assert "part-0000" in line and "cannot write the shard: file too large" in line
+    assert "no shard of this run was committed" in line
+    assert not out.exists()
+
+
+@pytest.fixture
+def tiny_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 400 kB tmpfs (root only; skipped where mounting is not allowed)."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(mnt)], capture_output=True,
+                      check=False).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root); the file-size-limit test covers the write path")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_full_disk_leaves_the_previous_output_intact(tiny_disk: Path) -> None:
+    out = tiny_disk / "out"
+    convert_womd([FIXTURES], out)  # ~350 kB: fits
+    _intact(out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    line = _one_line_error(_cli(out, "--overwrite", "--workers", "2"))
+    assert "no space left on the output device" in line and str(out) in line
+    _intact(out)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")} == before
+
+
+def test_full_disk_fresh_folder(tiny_disk: Path) -> None:
+    (tiny_disk / "filler").write_bytes(b"\0" * 300_000)
+    out = tiny_disk / "out"
+    line = _one_line_error(_cli(out))
+    assert "no space left on the output device" in line
+    assert not out.exists()
+
+
+def test_read_only_output(tmp_path: Path) -> None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if os.geteuid() == 0:  # root ignores permission bits: a read-only mount instead
+        if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)], capture_output=True,
+                          check=False).returncode != 0:
+            pytest.skip("running as root without mount permission: cannot make an unwritable folder")
+    else:
+        ro.chmod(0o555)
+    try:
+        line = _one_line_error(_cli(ro / "out"))
+        assert str(ro / "out") in line and ("cannot create the output folder" in line or "not writable" in line)
+        with pytest.raises(ConversionError, match="cannot create the output folder|not writable"):
+            convert_womd([FIXTURES], ro / "out")
+    finally:
+        if os.geteuid() == 0:
+            subprocess.run(["umount", str(ro)], check=False)
+        else:
+            ro.chmod(0o755)
+
+
+def test_output_is_a_file(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    assert "exists and is not a folder" in _one_line_error(_cli(tmp_path / "f"))
+    assert "cannot create the output folder" in _one_line_error(_cli(tmp_path / "f" / "out"))

@@ -1,0 +1,136 @@
+"""Parallel conversion: any number of workers, pieces of shards, and Ray give the bytes of a one-worker run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from folders import same_folder
+
+from kemp_data.io.crc import combine_hex, crc32c_combine
+from kemp_data.io.tfrecord import encode_record, index_tfrecord, split_spans
+from kemp_data.pipeline import ConversionError
+from kemp_data.womd import WomdReader, convert_womd
+from kemp_data.womd.synthetic import make_scenario
+
+SMALL = {"num_tracks": 12, "num_map_points": 600, "num_to_predict": 2}
+
+
+@pytest.fixture(scope="module")
+def womd_inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """5 files of 1–6 small synthetic scenarios; file 2 has a record whose payload CRC is wrong."""
+    root = tmp_path_factory.mktemp("womd-inputs")
+    seed = 0
+    for i, n in enumerate([3, 1, 6, 2, 4]):
+        records = []
+        for _ in range(n):
+            records.append(encode_record(make_scenario(seed, **SMALL).SerializeToString()))
+            seed += 1
+        if i == 2:
+            bad = bytearray(records[3])
+            bad[40] ^= 0xFF  # payload byte: the payload CRC no longer matches
+            records[3] = bytes(bad)
+        (root / f"s.tfrecord-{i:05d}-of-00005").write_bytes(b"".join(records))
+    return root
+
+
+@pytest.fixture(scope="module")
+def serial(womd_inputs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("serial") / "out"
+    convert_womd([womd_inputs], out, skip_corrupt=True)
+    return out
+
+
+@pytest.mark.parametrize("workers,pieces", [(2, None), (2, 4), (1, 3)], ids=["2-workers", "2-workers-pieces",
+                                                                              "pieces-only"])
+def test_workers_and_pieces_give_the_serial_bytes(womd_inputs: Path, serial: Path, tmp_path: Path, workers: int,
+                                                  pieces: int | None) -> None:
+    seen: list[tuple[int, int]] = []
+    summary = convert_womd([womd_inputs], tmp_path / "out", skip_corrupt=True, workers=workers,
+                           pieces_per_shard=pieces, progress=lambda b, s: seen.append((b, s)))
+    same_folder(serial, tmp_path / "out")
+    assert summary.skipped_records == 1 and summary.scenarios == 15
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["totals"]["scenarios"] == 15
+    # Progress across workers ends at the totals.
+    assert seen and max(s for _, s in seen) == 15
+    assert max(b for b, _ in seen) == sum(p.stat().st_size for p in womd_inputs.iterdir())
+
+
+def test_pieces_split_files_and_combine_their_crcs(womd_inputs: Path, serial: Path) -> None:
+    path = sorted(womd_inputs.iterdir())[2]  # 6 records
+    offsets = index_tfrecord(path)
+    assert offsets is not None and len(offsets) == 6 and offsets[0] == 0
+    spans = WomdReader().spans(path, 4)
+    assert spans is not None and len(spans) == 4 and sum(s.records for s in spans) == 6
+    assert {s.records for s in spans} == {1, 2}
+    assert spans[0].start == 0 and spans[-1].end == path.stat().st_size
+    assert all(a.end == b.start for a, b in zip(spans[:-1], spans[1:], strict=False))
+    manifest = json.loads((serial / "manifest.json").read_text())
+    assert manifest["sources"][2]["crc32c"] == combine_hex([(_crc(path, s.start, s.end), s.end - s.start)
+                                                            for s in spans])
+
+
+def _crc(path: Path, a: int, b: int) -> str:
+    import google_crc32c
+
+    return google_crc32c.Checksum(path.read_bytes()[a:b]).hexdigest().decode()
+
+
+def test_crc32c_combine_matches_the_crc_of_the_concatenation() -> None:
+    import google_crc32c
+
+    rng = __import__("random").Random(0)
+    for n_a, n_b in [(0, 0), (0, 9), (9, 0), (1, 1), (100, 3), (5000, 70_001)]:
+        a, b = rng.randbytes(n_a), rng.randbytes(n_b)
+        assert crc32c_combine(google_crc32c.value(a), google_crc32c.value(b), n_b) == google_crc32c.value(a + b)
+    with pytest.raises(ValueError):
+        crc32c_combine(0, 0, -1)
+
+
+def test_unclean_framing_is_not_split(tmp_path: Path) -> None:
+    path = tmp_path / "t.tfrecord"
+    records = [encode_record(b"x" * 50) for _ in range(4)]
+    path.write_bytes(b"".join(records)[:-3])  # truncated
+    assert index_tfrecord(path) is None and WomdReader().spans(path, 2) is None
+    assert split_spans([0, 10, 20], 30, 5)[-1].end == 30  # more pieces than records: one per record
+
+
+def test_grouped_datasets_split_into_runs_of_files(tmp_path: Path) -> None:
+    from kemp_data.av2 import convert_av2
+    from kemp_data.av2.synthetic import write_synthetic_split
+
+    write_synthetic_split(tmp_path / "val", 7, seed=3)
+    convert_av2([tmp_path / "val"], tmp_path / "a", per_shard=4)  # shards of 4 and 3 scenarios
+    # 2 shards < 4 per worker: each is cut into runs of its files, assembled in order
+    convert_av2([tmp_path / "val"], tmp_path / "b", per_shard=4, workers=2)
+    same_folder(tmp_path / "a", tmp_path / "b")
+    manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    assert [s["num_sources"] for s in manifest["shards"]] == [4, 3] and len(manifest["sources"]) == 7
+
+
+def test_an_error_in_a_worker_names_the_file_and_leaves_nothing(womd_inputs: Path, tmp_path: Path) -> None:
+    with pytest.raises(Exception, match=r"s\.tfrecord-00002-of-00005: bad payload CRC in record at byte \d+"):
+        convert_womd([womd_inputs], tmp_path / "out", workers=2)
+    assert not (tmp_path / "out").exists()
+
+
+def test_invalid_worker_options(womd_inputs: Path, tmp_path: Path) -> None:
+    with pytest.raises(ConversionError, match="workers must be >= 1"):
+        convert_womd([womd_inputs], tmp_path / "o", workers=0)
+    with pytest.raises(ConversionError, match="unknown executor 'dask'"):
+        convert_womd([womd_inputs], tmp_path / "o", executor="dask")
+    assert not (tmp_path / "o").exists()
+
+
+def test_ray_executor_on_a_local_instance(womd_inputs: Path, serial: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'kemp[ray]'); the CI installs it")
+    summary = convert_womd([womd_inputs], tmp_path / "out", skip_corrupt=True, workers=2, executor="ray",
+                           pieces_per_shard=2)
+    same_folder(serial, tmp_path / "out")
+    assert summary.executor == "ray" and "on Ray" in summary.describe()
+    # an error in a Ray task comes back as the library's own one-line error
+    with pytest.raises(Exception, match=r"s\.tfrecord-00002-of-00005: bad payload CRC"):
+        convert_womd([womd_inputs], tmp_path / "bad", workers=2, executor="ray")
+    assert not (tmp_path / "bad").exists()

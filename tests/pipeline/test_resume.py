@@ -1,0 +1,186 @@
+"""Resume for real: kill a conversion with SIGKILL (or stop it with SIGTERM) part way, resume, and compare
+with an uninterrupted run."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from folders import same_folder
+
+from kemp_data.io.tfrecord import write_tfrecord
+from kemp_data.pipeline import ConversionError
+from kemp_data.shards.reader import read_all
+from kemp_data.womd import convert_womd
+from kemp_data.womd.synthetic import make_scenario
+
+NUM_FILES = 16
+PER_FILE = 3
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("resume-inputs")
+    seed = 0
+    for i in range(NUM_FILES):
+        payloads = [make_scenario(seed + k, num_tracks=40, num_map_points=4000, num_to_predict=2).SerializeToString()
+                    for k in range(PER_FILE)]
+        seed += PER_FILE
+        write_tfrecord(root / f"r.tfrecord-{i:05d}-of-{NUM_FILES:05d}", payloads)
+    return root
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(inputs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("uninterrupted") / "out"
+    convert_womd([inputs], out, decoder="protobuf")
+    return out
+
+
+def _cli(*args: object) -> list[str]:
+    return [sys.executable, "-m", "kemp_cli.preprocess", "womd", *map(str, args)]
+
+
+def _start(inputs: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
+    # The slower protobuf decoder and 2 workers: the run lasts long enough to be stopped part way.
+    return subprocess.Popen(_cli(inputs, "--out", out, "--decoder", "protobuf", "--workers", "2", "-q", *extra),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _wait_for_done_shards(out: Path, proc: subprocess.Popen[str], n: int, timeout: float = 120) -> int:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        done = list(out.glob(".staging-*/done/*.json"))
+        if len(done) >= n:
+            return len(done)
+        if proc.poll() is not None:
+            pytest.fail(f"the conversion ended before it could be interrupted: {proc.communicate()}")
+        time.sleep(0.005)
+    pytest.fail("no shard finished in time")
+
+
+def _resume(inputs: Path, out: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(_cli(inputs, "--out", out, "--decoder", "protobuf", "--workers", "2", "-q", "--resume"),
+                          capture_output=True, text=True, timeout=300, check=False)
+
+
+def test_sigkill_then_resume_gives_the_uninterrupted_output(inputs: Path, uninterrupted: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = _start(inputs, out)
+    _wait_for_done_shards(out, proc, 3)
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver, the fork server and the workers, like the OOM killer
+    proc.communicate(timeout=30)
+    assert not (out / "manifest.json").exists(), "the run finished before the kill; make it longer"
+    staging = next(out.glob(".staging-*"))
+    done = sorted(p.name for p in (staging / "done").glob("*.json"))
+    assert 3 <= len(done) < NUM_FILES
+    assert not list(out.glob("part-*")), "nothing is committed before every shard is done"
+
+    # Without --resume the interrupted run is not silently discarded.
+    rerun = subprocess.run(_cli(inputs, "--out", out, "-q"), capture_output=True, text=True, timeout=120,
+                           check=False)
+    assert rerun.returncode == 1
+    assert "holds an interrupted conversion" in rerun.stderr and "--resume" in rerun.stderr
+    assert len(rerun.stderr.strip().splitlines()) == 1
+
+    # Damage one finished shard: resume must notice (CRC-32C) and convert it again.
+    damaged = staging / done[0].removesuffix(".json")
+    data = bytearray(damaged.read_bytes())
+    data[len(data) // 2] ^= 0x55
+    damaged.write_bytes(bytes(data))
+
+    res = _resume(inputs, out)
+    assert res.returncode == 0, res.stderr
+    kept = int(res.stdout.split("resumed: ")[1].split(" of ")[0])
+    assert kept == len(done) - 1  # all but the damaged one
+    same_folder(uninterrupted, out)
+    assert not list(out.glob(".staging-*")) and not (out / ".kemp-lock").exists()
+    samples = read_all(out)
+    keys = list(zip(samples["scenario_id"].tolist(), samples["track_id"].tolist(), strict=True))
+    assert len(keys) == len(set(keys)) == NUM_FILES * PER_FILE * 2  # no duplicates, no loss
+
+    # Resuming a finished folder verifies it and does nothing.
+    again = _resume(inputs, out)
+    assert again.returncode == 0 and "already complete" in again.stdout
+    same_folder(uninterrupted, out)
+
+
+def test_sigterm_stops_cleanly_and_resumes(inputs: Path, uninterrupted: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = _start(inputs, out)
+    _wait_for_done_shards(out, proc, 2)
+    os.kill(proc.pid, signal.SIGTERM)  # the driver only: it must stop its workers itself
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err
+    assert not (out / "manifest.json").exists() and list(out.glob(".staging-*/done/*.json"))
+    res = _resume(inputs, out)
+    assert res.returncode == 0, res.stderr
+    same_folder(uninterrupted, out)
+
+
+def test_resume_refuses_other_inputs_or_options(inputs: Path, uninterrupted: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    convert_womd([inputs], out, decoder="protobuf")
+    # A finished conversion of other inputs is not this command's output.
+    with pytest.raises(ConversionError, match="finished conversion of other inputs or options"):
+        convert_womd([sorted(inputs.iterdir())[0]], out, decoder="protobuf", resume=True)
+    # An interrupted run of other inputs.
+    staging = out / ".staging-0123456789abcdef"
+    (staging / "done").mkdir(parents=True)
+    with pytest.raises(ConversionError, match="interrupted conversion of other inputs or options"):
+        convert_womd([inputs], out, decoder="protobuf", resume=True)
+    with pytest.raises(ConversionError, match=r"interrupted conversion \(0 shard\(s\) finished\); pass --resume"):
+        convert_womd([inputs], out, decoder="protobuf")
+    # --overwrite discards it.
+    convert_womd([inputs], out, decoder="protobuf", overwrite=True)
+    assert not staging.exists()
+    same_folder(uninterrupted, out)
+
+
+def test_resume_of_a_damaged_finished_folder_says_so(inputs: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    files = sorted(inputs.iterdir())[:2]
+    convert_womd(files, out)
+    shard = out / "part-00001-of-00002.parquet"
+    shard.write_bytes(shard.read_bytes()[:-10])
+    with pytest.raises(ConversionError, match=r"part-00001-of-00002\.parquet: missing or does not match"):
+        convert_womd(files, out, resume=True)
+
+
+def test_resume_with_nothing_to_resume_converts(inputs: Path, tmp_path: Path) -> None:
+    files = sorted(inputs.iterdir())[:2]
+    summary = convert_womd(files, tmp_path / "out", resume=True)
+    assert summary.scenarios == 2 * PER_FILE and summary.resumed_shards == 0
+
+
+def test_a_second_run_on_the_same_folder_is_refused(inputs: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / ".kemp-lock", "a+") as f:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another conversion holds the folder
+        with pytest.raises(ConversionError, match="another conversion is writing to this folder"):
+            convert_womd(sorted(inputs.iterdir())[:1], out)
+    assert out.is_dir()  # the other run's folder is left alone
+
+
+def test_interrupt_keeps_finished_shards(inputs: Path, uninterrupted: Path, tmp_path: Path) -> None:
+    """KeyboardInterrupt in the library (Ctrl-C) keeps the staging folder; resume finishes the job."""
+    out = tmp_path / "out"
+    def progress(nbytes: int, scenarios: int) -> None:
+        if scenarios >= 2 * PER_FILE + 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        convert_womd([inputs], out, decoder="protobuf", progress=progress)
+    assert len(list(out.glob(".staging-*/done/*.json"))) == 2
+    summary = convert_womd([inputs], out, decoder="protobuf", resume=True)
+    assert summary.resumed_shards == 2
+    same_folder(uninterrupted, out)
+    assert summary.scenarios == NUM_FILES * PER_FILE
