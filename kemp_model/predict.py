@@ -5,6 +5,11 @@ Columns: ``scenario_id`` (string), ``track_id``, ``score`` (float32: the mode's 
 over the modes written, so an agent's scores sum to 1), ``x``, ``y`` (list<float32>, world frame), ``mode``
 (int8, 0 = the most probable).
 
+Schema metadata: ``kemp_keyframe_steps``, where the trajectories come from keyframe models that agree on
+them (one checkpoint, or an ensemble of the same k): a JSON list of the keyframe future indices s_j = j·t - 1
+(0 = the first step after the current one; WOMD track step = current index + 1 + s_j), of the full 10 Hz
+horizon, whichever points are written. kemp-score ignores it; kemp-viz marks the keyframes with it.
+
 - WOMD (kemp-score, kemp-export-womd): ``track_id`` int64, the Track.id; 16 points at 2 Hz (track steps 15,
   20, ..., 90) or 80 at 10 Hz (steps 11, ..., 90).
 - Argoverse (kemp_metrics.argoverse): ``track_id`` the dataset's own track id string (the AV1 TRACK_ID, the
@@ -27,11 +32,13 @@ from kemp_model.data import ShardDataset, ShardInfo, make_loader, read_shard_inf
 from kemp_model.model import INPUT_COLUMNS, STEP_S, KempModel
 from kemp_model.nms import DEFAULT_KEEP, DEFAULT_THRESHOLD_M, Distance, greedy_nms, pool_candidates
 
-__all__ = ["ModelPredictor", "PredictSummary", "constant_velocity", "displacement_metrics", "iter_predictions",
-           "predict", "predict_constant_velocity", "resolve_device", "write_predictions"]
+__all__ = ["KEYFRAME_STEPS_KEY", "ModelPredictor", "PredictSummary", "constant_velocity", "displacement_metrics",
+           "iter_predictions", "keyframe_steps", "predict", "predict_constant_velocity", "resolve_device",
+           "write_predictions"]
 
 WOMD_FUTURE = 80  # kemp-score reads WOMD trajectories of 16 (2 Hz) or 80 (10 Hz) points of these 80 steps
 WOMD_2HZ = np.arange(4, WOMD_FUTURE, 5)  # future indices of track steps 15, 20, ..., 90
+KEYFRAME_STEPS_KEY = b"kemp_keyframe_steps"  # predictions schema metadata: JSON list of keyframe future indices
 MISS_THRESHOLD_M = 2.0  # Argoverse's miss: final displacement > 2 m
 
 # batch → (trajectories (B, K, T, 2) agent frame, scores (B, K)), both numpy
@@ -180,10 +187,24 @@ def _points(info: ShardInfo, womd_points: int) -> np.ndarray | None:
     raise ValueError(f"WOMD predictions have 16 (2 Hz) or 80 (10 Hz) points, not {womd_points}")
 
 
+def keyframe_steps(models: Sequence[KempModel]) -> list[int] | None:
+    """The keyframe future indices s_j = j·t - 1 (j = 1..k) the models share; None without keyframes or when
+    the models of an ensemble disagree."""
+    steps = {tuple(range(m.config.interval_steps - 1, m.config.num_future, m.config.interval_steps))
+             if m.config.uses_keyframes else () for m in models}
+    return list(steps.pop()) if len(steps) == 1 and () not in steps else None
+
+
 def write_predictions(out: str | os.PathLike[str], stream: Iterator[tuple[dict, np.ndarray, np.ndarray]],
                       info: ShardInfo, folders: Sequence[str | os.PathLike[str]], *, womd_points: int = 16,
-                      overwrite: bool = False) -> PredictSummary:
-    """Write the (batch, agent-frame trajectories, scores) stream as a predictions Parquet file, atomically."""
+                      overwrite: bool = False, keyframes: Sequence[int] | None = None) -> PredictSummary:
+    """Write the (batch, agent-frame trajectories, scores) stream as a predictions Parquet file, atomically.
+
+    keyframes: the keyframe future indices of the predictor (`keyframe_steps`), stored as the schema
+    metadata ``kemp_keyframe_steps`` (JSON) for kemp-viz; None stores nothing.
+    """
+    import json
+
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -221,6 +242,8 @@ def write_predictions(out: str | os.PathLike[str], stream: Iterator[tuple[dict, 
                 "mode": pa.array(np.tile(np.arange(k, dtype=np.int8), b), pa.int8()),
             }
             table = pa.table(cols)
+            if keyframes is not None:
+                table = table.replace_schema_metadata({KEYFRAME_STEPS_KEY: json.dumps([int(s) for s in keyframes])})
             if writer is None:
                 writer = pq.ParquetWriter(tmp, table.schema, compression="zstd")
             writer.write_table(table)
@@ -269,7 +292,8 @@ def predict(checkpoints: Sequence[str | os.PathLike[str]], folders: Sequence[str
     stream = iter_predictions(predictor, folders, batch_size=batch_size, num_workers=num_workers,
                               max_neighbors=max(m.config.max_neighbors for m in models),
                               max_map_segments=max(m.config.max_map_segments for m in models))
-    return write_predictions(out, stream, info, folders, womd_points=womd_points, overwrite=overwrite)
+    return write_predictions(out, stream, info, folders, womd_points=womd_points, overwrite=overwrite,
+                             keyframes=keyframe_steps(models))
 
 
 def predict_constant_velocity(folders: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], *,

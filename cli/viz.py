@@ -1,0 +1,98 @@
+"""`kemp-viz`: draw scenarios (raw WOMD / Argoverse files or a kemp shard folder) to PNG or SVG, with
+predictions and their keyframes (docs/viz.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from kemp_cli._common import fail_on_error
+
+
+def _need_matplotlib() -> None:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise RuntimeError("kemp-viz needs matplotlib, the optional 'viz' extra: pip install 'kemp[viz]'") from None
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="kemp")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="The picture: FILE.png or FILE.svg.")
+@click.option("--scenario-id", "scenario_ids", multiple=True,
+              help="Scenario to draw (repeatable: several make a grid) [default: the first].")
+@click.option("--grid", type=int, help="Draw the first N scenarios of SOURCE in one grid picture.")
+@click.option("--columns", type=int, help="Grid columns [default: ceil(sqrt(N))].")
+@click.option("--predictions", type=click.Path(path_type=Path),
+              help="Predictions Parquet file (kemp-predict / kemp-score format), drawn in blue.")
+@click.option("--keyframes", type=int,
+              help="Mark K evenly spaced keyframes (steps j*F/K - 1) [default: the predictions file's "
+                   "kemp_keyframe_steps metadata; 0: none].")
+@click.option("--track", "tracks", multiple=True, help="Only this target (track id; repeatable).")
+@click.option("--agents", type=click.Choice(["all", "targets"]), default="all", show_default=True,
+              help="Draw every agent valid now, or the targets only.")
+@click.option("--radius", type=float, help="Half-width of the view around the targets, metres [default: fit].")
+@click.option("--fit", type=click.Choice(["targets", "all"]), default="targets", show_default=True,
+              help="Without --radius: fit the view to the targets' trajectories or to every drawn agent.")
+@click.option("--size", "size_in", type=float, default=6.0, show_default=True,
+              help="Width and height of one scenario's panel, inches.")
+@click.option("--dpi", type=float, default=100.0, show_default=True, help="Pixels per inch (PNG).")
+@click.option("--format", "fmt", type=click.Choice(["png", "svg"]), help="[default: from the --out extension].")
+@click.option("--legend/--no-legend", default=False, show_default=True, help="A colour legend in each panel.")
+@click.option("--title/--no-title", default=True, show_default=True, help="The scenario id in each panel.")
+@click.option("--dataset", "kind", type=click.Choice(["shards", "womd", "av1", "av2"]),
+              help="What SOURCE is [default: recognised from it].")
+@click.option("--map-dir", type=click.Path(path_type=Path), help="Argoverse 1: the city vector-map folder.")
+def main(source: Path, out: Path, scenario_ids: tuple[str, ...], grid: int | None, columns: int | None,
+         predictions: Path | None, keyframes: int | None, tracks: tuple[str, ...], agents: str,
+         radius: float | None, fit: str, size_in: float, dpi: float, fmt: str | None, legend: bool, title: bool,
+         kind: str | None, map_dir: Path | None) -> None:
+    """Draw one scenario of SOURCE (or a grid of several) to --out.
+
+    \b
+    SOURCE: a kemp shard folder, WOMD TFRecord file(s) or folder, Argoverse 1 CSV(s), Argoverse 2 scenario folder(s).
+    Colours: agents by type (vehicle orange, pedestrian green, cyclist cyan, other brown), targets outlined in
+    red with their history (dark grey) and ground-truth future (magenta), predictions blue (opacity by
+    score), keyframes yellow stars.
+
+    \b
+    Examples:
+      kemp-viz fixtures/womd --out scene.png
+      kemp-viz out/womd-fixtures --scenario-id synth00000000002 --predictions out/kemp.parquet --out pred.png
+      kemp-viz out/womd-fixtures --grid 4 --predictions out/kemp.parquet --size 4 --out grid.png
+      kemp-viz scenario.tfrecord --radius 40 --agents targets --out scene.svg
+    """
+    with fail_on_error():
+        _need_matplotlib()
+        from kemp_viz.load import load_scene_views
+        from kemp_viz.predictions import keyframes_for_count, read_scenario_predictions
+        from kemp_viz.render import RenderOptions, render_grid, render_scenario, save_figure
+
+        if grid is not None and scenario_ids:
+            raise ValueError("give --grid N (the first N scenarios) or several --scenario-id, not both")
+        if grid is not None and grid < 1:
+            raise ValueError(f"--grid must be >= 1, got {grid}")
+        options = RenderOptions(agents=agents, radius_m=radius, fit=fit, size_in=size_in, dpi=dpi, title=title,
+                                legend=legend, tracks=tracks or None)
+        views = load_scene_views(source, list(scenario_ids) or None, limit=grid or 1, kind=kind, map_dir=map_dir)
+        preds = None
+        if predictions is not None:
+            steps = None
+            if keyframes is not None:
+                horizons = {v.num_future for v in views}
+                steps = keyframes_for_count(keyframes, horizons.pop()) if len(horizons) == 1 else None
+                if steps is None:
+                    raise ValueError("--keyframes with scenarios of different horizons")
+            preds = read_scenario_predictions(predictions, views, keyframe_steps=steps)
+        elif keyframes:
+            raise ValueError("--keyframes marks predicted keyframes: give --predictions too")
+        if len(views) == 1 and grid is None:
+            fig = render_scenario(views[0], preds[0] if preds else None, options)
+        else:
+            fig = render_grid(views, preds, options, columns=columns)
+        path = save_figure(fig, out, fmt)
+    ids = ", ".join(v.scenario_id for v in views)
+    click.echo(f"wrote {path} ({len(views)} scenario{'s' if len(views) != 1 else ''}: {ids}"
+               f"{'; with predictions' if preds else ''})")

@@ -1,0 +1,20 @@
+"""Pictures of scenarios: the road graph, agents, ground truth, predictions and keyframes (kemp-viz, kemp-demo).
+
+Importing this package needs no matplotlib (the optional ``viz`` extra): only the rendering functions import
+it, when called, and they draw on the Agg canvas (no pyplot, no global backend change).
+
+- `kemp_viz.scene_view`: `SceneView`, the world-frame content of one picture (from a `Scene` or a shard folder).
+- `kemp_viz.load`: `load_scene_views` from raw WOMD / Argoverse files or a kemp shard folder.
+- `kemp_viz.predictions`: `read_scenario_predictions`, a predictions Parquet file matched to scenes.
+- `kemp_viz.render`: `render_scenario`, `render_grid`, `save_figure`, `RenderOptions`.
+- `kemp_viz.style`: the colours (the legend of docs/viz.md).
+- `kemp_viz.demo`: `run_demo`, the end-to-end demo on the bundled fixtures.
+"""
+
+from __future__ import annotations
+
+__all__ = ["VizError"]
+
+
+class VizError(ValueError):
+    """A source, scenario or predictions file that cannot be shown; one line naming the file / scenario."""

@@ -1,0 +1,132 @@
+"""kemp-viz and kemp-demo as commands: what they write and print, and their one-line errors (exit 1)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("matplotlib")
+
+from viz_helpers import fake_predictions, fraction_with_color, read_png  # noqa: E402
+
+from kemp_cli.viz import main as viz  # noqa: E402
+from kemp_viz import style  # noqa: E402
+from kemp_viz.load import load_scene_views  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+FIXTURES = REPO / "fixtures" / "womd"
+
+
+def run(args: list[str]) -> tuple[int, str, str]:
+    r = CliRunner().invoke(viz, [str(a) for a in args])
+    return r.exit_code, r.stdout, r.stderr
+
+
+def colour_pixels(img: np.ndarray, color: str, tol: int = 30) -> int:
+    return int((np.abs(img - np.array(style.hex_rgb(color))).max(-1) <= tol).sum())
+
+
+def test_single_grid_svg_and_options(tmp_path: Path, viz_shards: Path) -> None:
+    code, out, _ = run([FIXTURES, "--out", tmp_path / "a.png", "--dpi", 50, "--size", 4])
+    assert code == 0 and out.startswith(f"wrote {tmp_path / 'a.png'} (1 scenario: synth00000000001")
+    img = read_png(tmp_path / "a.png")
+    assert img.shape[:2] == (200, 200) and colour_pixels(img, style.GROUND_TRUTH) > 10
+
+    views = load_scene_views(viz_shards, limit=4)
+    preds = tmp_path / "p.parquet"
+    fake_predictions(preds, views)
+    code, out, _ = run([viz_shards, "--grid", 4, "--columns", 4, "--predictions", preds, "--size", 2, "--dpi", 50,
+                        "--out", tmp_path / "g.png"])
+    assert code == 0 and "4 scenarios" in out and "with predictions" in out
+    img = read_png(tmp_path / "g.png")
+    assert img.shape[:2] == (100, 400)
+    assert colour_pixels(img, style.PREDICTION, 40) > 20 and colour_pixels(img, style.KEYFRAME, 40) > 10
+
+    sid = views[1].scenario_id
+    code, _, _ = run([viz_shards, "--scenario-id", sid, "--predictions", preds, "--keyframes", 0, "--agents",
+                      "targets", "--radius", 40, "--dpi", 50, "--size", 3, "--out", tmp_path / "nokf.png"])
+    assert code == 0 and colour_pixels(read_png(tmp_path / "nokf.png"), style.KEYFRAME, 40) == 0
+    code, _, _ = run([viz_shards, "--scenario-id", sid, "--predictions", preds, "--keyframes", 8, "--legend",
+                      "--out", tmp_path / "s.svg"])
+    svg = (tmp_path / "s.svg").read_text()
+    assert code == 0 and svg.startswith("<?xml") and 'id="legend"' in svg and svg.count('id="keyframes-') == 9
+    code, _, _ = run([FIXTURES, "--format", "svg", "--out", tmp_path / "x.picture"])
+    assert code == 0 and "<svg" in (tmp_path / "x.picture").read_text()
+
+
+@pytest.mark.parametrize("case", ["missing-id", "unreadable", "no-source", "mismatch", "bad-format", "bad-keyframes"])
+def test_errors_are_one_line(tmp_path: Path, case: str) -> None:
+    bad = tmp_path / "garbage.tfrecord"
+    bad.write_bytes(b"this is not a tfrecord at all" * 10)
+    preds = tmp_path / "p.parquet"
+    fake_predictions(preds, load_scene_views(FIXTURES, ["synth00000000002"]))
+    args, expect = {
+        "missing-id": ([FIXTURES, "--scenario-id", "nope"], [str(FIXTURES), "no scenario 'nope'", "synth00000000001"]),
+        "unreadable": ([bad], [str(bad)]),
+        "no-source": ([tmp_path / "absent"], [str(tmp_path / "absent"), "no such file"]),
+        "mismatch": ([FIXTURES, "--predictions", preds],
+                     [str(preds), "no predictions for scenario 'synth00000000001'"]),
+        "bad-format": ([FIXTURES], ["unknown picture format 'gif'"]),
+        "bad-keyframes": ([FIXTURES, "--scenario-id", "synth00000000002", "--predictions", preds, "--keyframes", 7],
+                          ["7 keyframes do not divide the 80 future steps"]),
+    }[case]
+    out = tmp_path / ("x.gif" if case == "bad-format" else "x.png")
+    code, stdout, stderr = run([*args, "--out", out])
+    assert code == 1 and stdout == "" and not out.exists()
+    assert stderr.count("\n") == 1 and stderr.startswith("error: "), stderr
+    for part in expect:
+        assert part in stderr, stderr
+
+
+def test_demo_end_to_end(tmp_path: Path) -> None:
+    """kemp-demo with a 3-second training budget: every output exists, the tables parse and the KEMP
+    predictions' pictures show blue trajectories, yellow keyframes and the magenta ground truth."""
+    pytest.importorskip("torch")
+    from kemp_cli.demo import main as demo
+    from kemp_model.predict import KEYFRAME_STEPS_KEY
+
+    out = tmp_path / "demo"
+    r = CliRunner().invoke(demo, ["--out", str(out), "--seconds", "3"])
+    assert r.exit_code == 0, r.output
+    assert "[4/5] scored" in r.stdout and r.stdout.rstrip().splitlines()[-1].startswith(f"wrote {out}/")
+    info = json.loads((out / "demo.json").read_text())
+    assert info["train_steps"] >= 20 and 1.5 < info["train_seconds"] < 15
+    for key in ("shards", "checkpoint", "predictions", "baseline_predictions", "metrics_json", "tables"):
+        assert Path(info[key]).exists(), key
+    # the tables: KEMP's and the baseline's summary rows, the same numbers as the JSON reports
+    text = (out / "metrics.txt").read_text()
+    compare = text[text.index("\npredictor ") :].strip().splitlines()[2:]  # the side-by-side summary table
+    rows = {line.split("  ")[0]: line.split()[-6:] for line in compare}
+    assert set(rows) == {"KEMP-I-LSTM (6 modes)", "constant velocity (1 mode)"}
+    for name, js in (("KEMP-I-LSTM (6 modes)", "kemp-metrics.json"), ("constant velocity (1 mode)", "cv-metrics.json")):
+        summary = json.loads((out / js).read_text())["summary"]
+        assert float(rows[name][0]) == pytest.approx(summary["min_ade"], abs=1e-4)
+        assert float(rows[name][5]) == pytest.approx(summary["soft_map"], abs=1e-4)
+    # the predictions carry the model's keyframe steps, and kemp-score read the file
+    import pyarrow.parquet as pq
+
+    meta = pq.read_schema(out / "kemp.parquet").metadata
+    assert json.loads(meta[KEYFRAME_STEPS_KEY]) == [19, 39, 59, 79]
+    assert KEYFRAME_STEPS_KEY not in (pq.read_schema(out / "cv.parquet").metadata or {})
+    pictures = [Path(p) for p in info["pictures"]]
+    assert pictures[0].name == "grid.png" and len(pictures) == 3
+    for p in pictures:
+        img = read_png(p)
+        for color, tol in ((style.PREDICTION, 40), (style.KEYFRAME, 40), (style.GROUND_TRUTH, 40)):
+            assert colour_pixels(img, color, tol) > 5, (p.name, color)
+    # a second run replaces the first; a foreign folder is refused
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "keep.txt").write_text("mine")
+    r = CliRunner().invoke(demo, ["--out", str(foreign), "--seconds", "1", "-q"])
+    assert r.exit_code == 1 and "is not a kemp-demo output" in r.stderr and (foreign / "keep.txt").exists()
+
+
+def test_fraction_helper_sanity() -> None:
+    img = np.full((10, 10, 3), 255, np.int16)
+    img[5, 5] = style.hex_rgb(style.GROUND_TRUTH)
+    assert fraction_with_color(img, np.array([[5.5, 5.5], [1.0, 1.0]]), style.GROUND_TRUTH, radius=1) == 0.5
