@@ -71,16 +71,19 @@ def main() -> None:
 
 
 @main.command("womd")
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("inputs", nargs=-1, required=True, type=str)
 @click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Output shard folder.")
 @click.option("--decoder", type=click.Choice(["numba", "protobuf"]), default="numba", show_default=True,
               help="Scenario decoder: the fast wire-format decoder, or protobuf objects (reference).")
 @_vectorize_options
-def womd(inputs: tuple[Path, ...], out: Path, decoder: str, targets: str, target_types: tuple[str, ...],
+def womd(inputs: tuple[str, ...], out: Path, decoder: str, targets: str, target_types: tuple[str, ...],
          max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float,
          max_signals: int, fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool,
          executor: str, address: str | None) -> None:
     """Convert WOMD Scenario TFRecord files (or folders of them) to shards in OUT.
+
+    INPUTS may also be URLs of any fsspec file system (gs://bucket/womd/validation, s3://..., or a glob
+    such as gs://bucket/womd/training.tfrecord-0000*); OUT is a local or shared folder.
 
     \b
     Example:
@@ -92,10 +95,11 @@ def womd(inputs: tuple[Path, ...], out: Path, decoder: str, targets: str, target
     with fail_on_error(), sigterm_as_interrupt():
         config = _config("womd", targets, target_types, max_neighbors, max_polylines, points_per_polyline,
                          break_distance, max_signals)
+        from kemp_data.io.fs import input_size
         from kemp_data.pipeline import expand_inputs
         from kemp_data.womd import PATTERNS
 
-        total = sum(p.stat().st_size for p in expand_inputs(inputs, PATTERNS))
+        total = sum(input_size(p) for p in expand_inputs(inputs, PATTERNS))
         with progress_bar(total, disable=quiet) as update:
             summary = convert_womd(inputs, out, config, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
                                    decoder=decoder, progress=update, workers=workers,  # type: ignore[arg-type]

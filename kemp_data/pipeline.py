@@ -40,6 +40,7 @@ from typing import Any, Protocol
 
 from kemp_data import __version__
 from kemp_data.io.crc import combine_hex
+from kemp_data.io.fs import as_input, expand_url, input_identity, input_size, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.reader import MANIFEST
@@ -170,9 +171,18 @@ class ConversionSummary:
 
 
 def expand_inputs(inputs: Sequence[str | os.PathLike[str]], patterns: Sequence[str]) -> list[Path]:
-    """Files given directly, plus the files of given folders whose names match `patterns`; sorted, unique."""
-    files: set[Path] = set()
+    """Files given directly, plus the files of given folders whose names match `patterns`; sorted, unique.
+
+    URLs (gs://, s3://, file://, ...: `kemp_data.io.fs`) stay strings: a file, a folder, or a glob.
+    """
+    files: set[Any] = set()
     for item in inputs:
+        if is_url(item):
+            try:
+                files.update(expand_url(str(item), patterns))
+            except (OSError, ValueError) as exc:
+                raise ConversionError(str(exc).strip("'\"")) from None
+            continue
         p = Path(item)
         if p.is_dir():
             found = [f for pat in patterns for f in p.glob(pat) if f.is_file() and not f.name.startswith(".")]
@@ -185,7 +195,7 @@ def expand_inputs(inputs: Sequence[str | os.PathLike[str]], patterns: Sequence[s
             raise ConversionError(f"{p}: no such file or folder")
     if not files:
         raise ConversionError("no input files given")
-    return sorted(files)
+    return sorted(files, key=str)
 
 
 def chunk_files(files: Sequence[Path], per_shard: int,
@@ -247,7 +257,7 @@ def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str
     spec = {
         "schema_version": SCHEMA_VERSION, "kemp_version": __version__, "dataset": dataset, "format": fmt,
         "config": config.to_dict(), "extra": extra,
-        "shards": [[[str(p.resolve()), p.stat().st_size] for p in g] for g in groups],
+        "shards": [[[input_identity(p), input_size(p)] for p in g] for g in groups],
     }
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -353,9 +363,9 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
         with ShardWriter(staging / task.name, job.config, job.fmt) as writer, \
                 TracksWriter(staging / task.tracks) as twriter:
             for name in task.files:
-                path = Path(name)
+                path = as_input(name)
                 stats = ReadStats()
-                for scene in job.reader(path, stats):
+                for scene in job.reader(path, stats):  # type: ignore[arg-type]
                     batch, skipped = vectorize_scene(scene, job.config)
                     writer.write(batch)
                     twriter.write(ScenarioTracks.from_scene(scene))
@@ -363,7 +373,7 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                     samples += len(batch["track_id"])
                     skipped_targets += skipped
                     report(done_bytes + stats.bytes_read, scenarios)
-                size = path.stat().st_size
+                size = input_size(path)
                 done_bytes += size
                 inputs.append(InputFile(path=name, bytes=size, crc32c=stats.crc32c, records=stats.records,
                                         skipped_records=stats.skipped, payload_format=stats.payload_format))
@@ -409,7 +419,7 @@ def write_piece(job: Job, task: ShardTask, piece: Piece) -> PieceResult:
         try:
             with open(tmp, "wb") as f:
                 for name, span in piece.files:
-                    path = Path(name)
+                    path = as_input(name)
                     stats = ReadStats()
                     start = span.start if span is not None else 0
                     for scene in job.reader(path, stats, span):
@@ -419,7 +429,7 @@ def write_piece(job: Job, task: ShardTask, piece: Piece) -> PieceResult:
                         samples += len(batch["track_id"])
                         skipped_targets += skipped
                         report(done_bytes + stats.bytes_read - start, scenarios)
-                    nbytes = span.end - span.start if span is not None else path.stat().st_size
+                    nbytes = span.end - span.start if span is not None else input_size(path)
                     done_bytes += nbytes
                     inputs.append(PieceInput(name, span, nbytes, stats.crc32c, stats.records, stats.skipped,
                                              stats.payload_format))
@@ -713,7 +723,7 @@ def _plan_pieces(job: Job, todo: Sequence[ShardTask], workers: int,
     splitter = getattr(job.reader, "spans", None)
     for task in todo:
         if len(task.files) == 1:
-            spans = splitter(Path(task.files[0]), pieces_per_shard) if splitter is not None else None
+            spans = splitter(as_input(task.files[0]), pieces_per_shard) if splitter is not None else None
             if spans and len(spans) > 1:
                 plan[task.index] = [Piece(task.index, i, ((task.files[0], s),)) for i, s in enumerate(spans)]
         else:
@@ -759,6 +769,9 @@ def convert(
         raise ConversionError(f"workers must be >= 1, not {workers}")
     extra = extra_manifest or {}
     files = expand_inputs(inputs, patterns)
+    if group is not None and any(is_url(f) for f in files):
+        raise ConversionError(f"{next(f for f in files if is_url(f))}: URL inputs are read for WOMD TFRecords; "
+                              f"copy or mount {dataset} data on a local or shared file system")
     groups = group(files) if group is not None else [[f] for f in files]
     tasks = [ShardTask(i, shard_name(i, len(groups), fmt), tracks_name(shard_name(i, len(groups), fmt)),
                        tuple(str(f) for f in g)) for i, g in enumerate(groups)]

@@ -16,6 +16,8 @@ from typing import BinaryIO
 
 import google_crc32c
 
+from kemp_data.io.fs import as_input, input_size, open_input
+
 _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
 _MASK_DELTA = 0xA282EAD8
@@ -131,7 +133,7 @@ class _ChecksumStream:
 
 
 def read_tfrecord(
-    path: str | os.PathLike[str],
+    path: str | os.PathLike[str],  # a local path or an fsspec URL (kemp_data.io.fs)
     *,
     skip_corrupt: bool = False,
     stats: ReadStats | None = None,
@@ -148,9 +150,9 @@ def read_tfrecord(
     `index_tfrecord`); record indices and offsets stay those of the whole file, and `stats.crc32c` is then
     the CRC-32C of the span's bytes (`kemp_data.io.crc.crc32c_combine` joins consecutive spans).
     """
-    path = Path(path)
+    path = as_input(path)
     stats = stats if stats is not None else ReadStats()
-    with open(path, "rb") as f:
+    with open_input(path) as f:
         if span is not None:
             f.seek(span.start)
         s = _ChecksumStream(f) if span is None else _ChecksumStream(f, span.start, span.end)
@@ -244,8 +246,8 @@ def index_tfrecord(path: str | os.PathLike[str]) -> list[int] | None:
     Payload CRCs are not checked here (the reader checks them).
     """
     offsets: list[int] = []
-    size = os.path.getsize(path)
-    with open(path, "rb") as f:
+    size = input_size(path)
+    with open_input(as_input(path)) as f:
         pos = 0
         while pos < size:
             f.seek(pos)

@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from kemp_data.io.fs import input_size
 from kemp_data.io.tfrecord import ReadStats, Span, index_tfrecord, split_spans
 from kemp_data.pipeline import ConversionSummary, convert
 from kemp_data.scene import Scene
@@ -34,7 +35,7 @@ class WomdReader:
         offsets = index_tfrecord(path)
         if not offsets or len(offsets) < 2:
             return None
-        return split_spans(offsets, path.stat().st_size, pieces)
+        return split_spans(offsets, input_size(path), pieces)
 
 
 def convert_womd(

@@ -9,11 +9,11 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from kemp_data.io.fs import InputPath, as_input
 from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
 from kemp_data.scene import (
     MapFeatures,
@@ -266,7 +266,7 @@ def decode_scenario(payload: bytes, decoder: Decoder = "numba", *, tracks_only: 
 
 @dataclass(frozen=True)
 class SceneRecord:
-    path: Path
+    path: InputPath  # a local Path, or the URL it was read from
     index: int  # record index in the file
     offset: int  # byte offset of the record
     num_bytes: int  # payload size
@@ -294,7 +294,7 @@ def read_womd_file(
 
     from kemp_data.womd.tf_example import scene_from_tf_example
 
-    path = Path(path)
+    path = as_input(path)
     stats = stats if stats is not None else ReadStats()
     for rec in read_tfrecord(path, skip_corrupt=skip_corrupt, stats=stats, span=span):
         is_example = looks_like_tf_example(rec.payload)

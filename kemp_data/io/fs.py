@@ -1,0 +1,86 @@
+"""Input paths: local files, or URLs of any fsspec file system (gs://, s3://, hdfs://, https://, file://).
+
+Local paths stay `pathlib.Path`s; a URL stays a string (a `Path` would fold its `//`). Remote file systems
+need fsspec and the protocol's own package (gcsfs, s3fs, ...), imported only when a URL is given; the
+credentials are the protocol's usual ones (environment, config files, instance metadata). Output folders are
+always local or shared POSIX file systems: the pipeline's atomic renames, lock and resume rely on them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, BinaryIO
+
+InputPath = Path | str  # a local path, or a URL
+
+
+def is_url(path: str | os.PathLike[str]) -> bool:
+    return isinstance(path, str) and "://" in path
+
+
+def as_input(path: str | os.PathLike[str]) -> InputPath:
+    """A URL as it is (a `file://` URL too: it exercises the same code as remote ones), else a Path."""
+    return path if is_url(path) else Path(path)  # type: ignore[return-value]
+
+
+def _fs(url: str) -> tuple[Any, str]:
+    try:
+        import fsspec
+    except ImportError:
+        raise ValueError(f"{url}: reading URLs needs fsspec (pip install fsspec, plus the protocol's package, "
+                         "e.g. gcsfs or s3fs)") from None
+    try:
+        fs, path = fsspec.core.url_to_fs(url)
+    except (ImportError, ValueError) as exc:
+        raise ValueError(f"{url}: {exc}") from None
+    return fs, path
+
+
+def open_input(path: InputPath) -> BinaryIO:
+    """Open a local file or a URL for binary reading (buffered; seekable where the file system allows)."""
+    if not is_url(path):
+        return open(path, "rb")
+    fs, p = _fs(str(path))
+    try:
+        return fs.open(p, "rb", block_size=4 << 20)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+
+
+def input_size(path: InputPath) -> int:
+    if not is_url(path):
+        return os.path.getsize(path)
+    fs, p = _fs(str(path))
+    try:
+        return int(fs.size(p))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+
+
+def input_identity(path: InputPath) -> str:
+    """What names the file in a run's fingerprint: the absolute local path, or the URL."""
+    return str(path) if is_url(path) else str(Path(path).resolve())
+
+
+def expand_url(url: str, patterns: Sequence[str]) -> list[str]:
+    """The URL if it is a file; the files of the folder it names whose names match `patterns`; or the
+    matches of a glob URL (gs://bucket/womd/training.tfrecord-*). Sorted URLs with the same protocol prefix."""
+    fs, p = _fs(url)
+    protocol = url.split("://", 1)[0]
+
+    def unstrip(q: str) -> str:
+        return q if "://" in q else f"{protocol}://{q.lstrip('/') if protocol != 'file' else q}"
+
+    if any(c in p for c in "*?["):
+        found = sorted(fs.glob(p))
+    elif fs.isdir(p):
+        found = sorted({f for pat in patterns for f in fs.glob(f"{p.rstrip('/')}/{pat}")})
+        if not found:
+            raise FileNotFoundError(f"{url}: no input files matching {', '.join(patterns)}")
+    elif fs.isfile(p):
+        found = [p]
+    else:
+        raise FileNotFoundError(f"{url}: no such file or folder")
+    return [unstrip(f) for f in found if not f.rsplit("/", 1)[-1].startswith(".")]
