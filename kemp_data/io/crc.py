@@ -2,8 +2,8 @@
 
 A file converted in pieces (several workers reading spans of one TFRecord file) still records the CRC-32C of
 the whole file in the manifest: `crc32c_combine(crc(a), crc(b), len(b)) == crc(a + b)`. CRC is linear over
-GF(2): appending `len(b)` zero bytes to `a` is a fixed linear map on the 32-bit register, applied here by
-repeated squaring of the one-zero-bit operator (O(log len) 32x32 bit-matrix products).
+GF(2): appending `len(b)` zero bytes to `a` is a fixed linear map on the 32-bit register; the maps for 2^k
+zero bytes are built once by repeated squaring, and `len(b)`'s set bits pick which to apply.
 """
 
 from __future__ import annotations
@@ -26,28 +26,34 @@ def _square(matrix: list[int]) -> list[int]:
     return [_times(matrix, column) for column in matrix]
 
 
+_ZEROS_OPS: list[list[int]] = []  # _ZEROS_OPS[k]: the operator for appending 2^k zero bytes
+
+
+def _zeros_op(k: int) -> list[int]:
+    if not _ZEROS_OPS:
+        op = [_POLY] + [1 << i for i in range(31)]  # one zero bit
+        for _ in range(3):  # 2, 4, 8 zero bits: one zero byte
+            op = _square(op)
+        _ZEROS_OPS.append(op)
+    while len(_ZEROS_OPS) <= k:
+        _ZEROS_OPS.append(_square(_ZEROS_OPS[-1]))
+    return _ZEROS_OPS[k]
+
+
 def crc32c_combine(crc_a: int, crc_b: int, len_b: int) -> int:
-    """The CRC-32C of the concatenation a + b, given crc(a), crc(b) and the byte length of b."""
+    """The CRC-32C of the concatenation a + b, given crc(a), crc(b) and the byte length of b.
+
+    Costs one 32x32 bit-matrix product per set bit of `len_b` (the operators are computed once), some tens of
+    microseconds: cheaper than a second pass over a megabyte.
+    """
     if len_b < 0:
         raise ValueError(f"length must be >= 0, not {len_b}")
-    if len_b == 0:
-        return crc_a
-    odd = [_POLY] + [1 << i for i in range(31)]  # the operator for one zero bit
-    even = _square(odd)  # two zero bits
-    odd = _square(even)  # four zero bits
-    while True:  # apply len_b zero bytes: operators for 8, 16, 32, ... bits, used where len_b has a 1 bit
-        even = _square(odd)
+    k = 0
+    while len_b:
         if len_b & 1:
-            crc_a = _times(even, crc_a)
+            crc_a = _times(_zeros_op(k), crc_a)
         len_b >>= 1
-        if not len_b:
-            break
-        odd = _square(even)
-        if len_b & 1:
-            crc_a = _times(odd, crc_a)
-        len_b >>= 1
-        if not len_b:
-            break
+        k += 1
     return crc_a ^ crc_b
 
 

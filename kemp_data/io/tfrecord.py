@@ -16,12 +16,16 @@ from typing import BinaryIO
 
 import google_crc32c
 
+from kemp_data.io.crc import crc32c_combine
 from kemp_data.io.fs import as_input, input_size, open_input
 
 _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
 _MASK_DELTA = 0xA282EAD8
-_CHUNK = 1 << 20
+_CHUNK = 1 << 20  # the scan window after a bad header
+# Small reads (headers, footers) ask for exactly what they need (the file object buffers them); payloads are
+# then read straight into their own bytes object.
+_READ_AHEAD = 0
 # The most one read asks for: a file object allocates what it is asked for before reading, so a corrupt but
 # CRC-valid length near MAX_RECORD_BYTES would otherwise allocate gigabytes for a file of a few bytes.
 _MAX_READ = 16 << 20
@@ -37,10 +41,13 @@ def crc32c(data: bytes | bytearray | memoryview) -> int:
     return google_crc32c.value(bytes(data))
 
 
+def _mask(c: int) -> int:
+    return ((((c >> 15) | (c << 17)) & 0xFFFFFFFF) + _MASK_DELTA) & 0xFFFFFFFF
+
+
 def masked_crc32c(data: bytes | bytearray | memoryview) -> int:
     """CRC-32C (Castagnoli) of `data`, masked as TFRecord does."""
-    c = crc32c(data)
-    return ((((c >> 15) | (c << 17)) & 0xFFFFFFFF) + _MASK_DELTA) & 0xFFFFFFFF
+    return _mask(crc32c(data))
 
 
 @dataclass(frozen=True)
@@ -80,7 +87,8 @@ class _ChecksumStream:
         self._start = 0  # read position inside self._buf
         self._pos = start  # file offset of self._buf[self._start]
         self._left = end - start if end is not None else None  # bytes not yet read from the file
-        self._crc = google_crc32c.Checksum()
+        self._crc = 0  # CRC-32C of every byte read from the file so far
+        self.last_crc: int | None = None  # CRC-32C of what the last take() returned, when it was computed
         self._eof = False
 
     @property
@@ -93,7 +101,7 @@ class _ChecksumStream:
         del self._buf[: self._start]  # compact only when more bytes are needed
         self._start = 0
         while len(self._buf) < n and not self._eof:
-            want = min(max(_CHUNK, n - len(self._buf)), _MAX_READ)
+            want = min(max(_READ_AHEAD, n - len(self._buf)), _MAX_READ)
             if self._left is not None:
                 want = min(want, self._left)
             chunk = self._f.read(want) if want > 0 else b""
@@ -102,16 +110,47 @@ class _ChecksumStream:
                 break
             if self._left is not None:
                 self._left -= len(chunk)
-            self._crc.update(chunk)
+            self._crc = google_crc32c.extend(self._crc, chunk)
             self._buf += chunk
 
     def peek(self, n: int) -> bytes:
         self._fill(n)
-        return bytes(self._buf[self._start : self._start + n])
+        return bytes(memoryview(self._buf)[self._start : self._start + n])
 
     def take(self, n: int) -> bytes:
-        out = self.peek(n)
-        self._start += len(out)
+        have = len(self._buf) - self._start
+        self.last_crc = None
+        if n <= have:
+            out = self.peek(n)
+            self._start += n
+            self._pos += n
+            return out
+        # A payload larger than the look-ahead: what is buffered, then the rest read straight from the file
+        # and checksummed as it arrives (one copy of the payload instead of three).
+        parts = [bytes(memoryview(self._buf)[self._start :])] if have else []
+        self._buf.clear()
+        self._start = 0
+        need = n - have
+        while need > 0 and not self._eof:
+            want = min(need, _MAX_READ)
+            if self._left is not None:
+                want = min(want, self._left)
+            chunk = self._f.read(want) if want > 0 else b""
+            if not chunk:
+                self._eof = True
+                break
+            if self._left is not None:
+                self._left -= len(chunk)
+            # One CRC pass per chunk serves both the record's check and the file's CRC (combined in).
+            chunk_crc = google_crc32c.value(chunk)
+            self._crc = crc32c_combine(self._crc, chunk_crc, len(chunk))
+            if not parts:
+                self.last_crc = chunk_crc
+            parts.append(chunk)
+            need -= len(chunk)
+        if len(parts) > 1:
+            self.last_crc = None
+        out = parts[0] if len(parts) == 1 else b"".join(parts)
         self._pos += len(out)
         return out
 
@@ -129,7 +168,7 @@ class _ChecksumStream:
         """CRC-32C of the whole file (reads what is left)."""
         while not self._eof:
             self._fill(len(self._buf) - self._start + _CHUNK)
-        return self._crc.hexdigest().decode()
+        return f"{self._crc:08x}"
 
 
 def read_tfrecord(
@@ -175,6 +214,7 @@ def read_tfrecord(
                 continue
             s.advance(_HEADER.size)
             payload = s.take(length)
+            payload_crc = s.last_crc  # computed while reading, when the payload was read straight
             footer = s.take(_FOOTER.size)
             if len(payload) < length or len(footer) < _FOOTER.size:
                 if skip_corrupt:
@@ -184,7 +224,7 @@ def read_tfrecord(
                     f"{path}: truncated record at byte {offset} (header says {length} payload bytes, "
                     f"file ends at byte {s.offset})"
                 )
-            if masked_crc32c(payload) != _FOOTER.unpack(footer)[0]:
+            if _mask(payload_crc if payload_crc is not None else crc32c(payload)) != _FOOTER.unpack(footer)[0]:
                 if skip_corrupt:
                     stats.skipped += 1
                     continue
