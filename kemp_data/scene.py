@@ -12,6 +12,8 @@ from enum import IntEnum, IntFlag
 
 import numpy as np
 
+from kemp_data._numba import njit
+
 
 class SceneError(ValueError):
     """A scene violates an invariant (shape, dtype, range or finiteness); the message names the scenario."""
@@ -122,18 +124,48 @@ class SignalState(IntEnum):
     FLASHING_CAUTION = 8
 
 
+@njit
+def _count_nonfinite(bits, exponent):
+    """How many of the floats whose bit patterns are `bits` (1-D uint) are inf or NaN: those whose exponent
+    bits are all set (integer operations only, which vectorize)."""
+    n = 0
+    for i in range(bits.shape[0]):
+        n += (bits[i] & exponent) == exponent
+    return n
+
+
+_EXPONENT_BITS = {np.dtype(np.float64): (np.uint64, np.uint64(0x7FF0000000000000)),
+                  np.dtype(np.float32): (np.uint32, np.uint32(0x7F800000))}
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all() for a float array, without the temporary mask (a scene has ~100,000 values)."""
+    if a.size == 0:
+        return True
+    if a.dtype not in _EXPONENT_BITS:
+        return bool(np.isfinite(a).all())
+    uint, exponent = _EXPONENT_BITS[a.dtype]
+    return int(_count_nonfinite(a.reshape(-1).view(uint), exponent)) == 0
+
+
+# Code ranges of the enums, looked up once (iterating an enum costs microseconds, per check).
+_MAP_KIND_MIN, _MAP_KIND_MAX = int(min(MapKind)), int(max(MapKind))
+_POLYLINE_TYPE_MAX = int(max(PolylineType))
+_TRACK_CATEGORY_MAX = int(max(TrackCategory))
+
+
 def _check(cond: bool, where: str, msg: str) -> None:
     if not cond:
         raise SceneError(f"{where}: {msg}")
 
 
 def _check_array(where: str, name: str, a: np.ndarray, dtype: type, shape: tuple[int | None, ...]) -> None:
-    ok = (
-        isinstance(a, np.ndarray)
-        and a.dtype == dtype
-        and a.ndim == len(shape)
-        and all(want is None or got == want for got, want in zip(a.shape, shape, strict=True))
-    )
+    ok = isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == len(shape)
+    if ok:
+        for got, want in zip(a.shape, shape, strict=True):  # (a plain loop: ~30 arrays per scene)
+            if want is not None and got != want:
+                ok = False
+                break
     if not ok:
         got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
         raise SceneError(f"{where}: {name} is {got}, expected {np.dtype(dtype)} with shape {shape}")
@@ -202,10 +234,11 @@ class Tracks:
         _check_array(where, "velocity", self.velocity, np.float32, (a, t, 2))
         _check(len(np.unique(self.ids)) == a, where, "track ids are not unique")
         _check(bool(np.all((self.object_type >= 0) & (self.object_type <= 4))), where, "unknown object type code")
-        for name, arr in (("position", self.position), ("heading", self.heading), ("velocity", self.velocity)):
-            finite = np.isfinite(arr)
-            if finite.all():  # the common case, checked without masking
+        for name, arr in (("position", self.position), ("size", self.size), ("heading", self.heading),
+                          ("velocity", self.velocity)):
+            if _all_finite(arr):  # the common case, checked without masking
                 continue
+            finite = np.isfinite(arr)
             bad = ~(finite.all(axis=-1) if arr.ndim == 3 else finite) & self.valid
             if bad.any():
                 ti, si = np.argwhere(bad)[0]
@@ -269,10 +302,11 @@ class MapFeatures:
         _check(self.point_offsets[0] == 0 and int(self.point_offsets[-1]) == len(self.points), where,
                "map point offsets do not match the points")
         _check(bool(np.all(np.diff(self.point_offsets) >= 0)), where, "map point offsets not monotone")
-        _check(bool(np.all((self.kind >= min(MapKind)) & (self.kind <= max(MapKind)))), where, "unknown map kind code")
-        _check(bool(np.all((self.polyline_type >= 0) & (self.polyline_type <= max(PolylineType)))), where,
+        _check(bool(np.all((self.kind >= _MAP_KIND_MIN) & (self.kind <= _MAP_KIND_MAX))), where,
+               "unknown map kind code")
+        _check(bool(np.all((self.polyline_type >= 0) & (self.polyline_type <= _POLYLINE_TYPE_MAX))), where,
                "unknown map polyline type code")
-        if not np.all(np.isfinite(self.points)):
+        if not _all_finite(self.points):
             i = int(np.searchsorted(self.point_offsets, np.argwhere(~np.isfinite(self.points))[0, 0], "right") - 1)
             raise SceneError(f"{where}: map feature id {self.ids[i]} has a non-finite point")
         for name in ("entry_lanes", "exit_lanes", "controlled_lanes"):
@@ -301,6 +335,10 @@ class TrafficSignals:
         _check_array(where, "signal stop_point", self.stop_point, np.float64, (s, 3))
         _check(bool(np.all((self.step >= 0) & (self.step < num_steps))), where, "signal step out of range")
         _check(bool(np.all((self.state >= 0) & (self.state <= 8))), where, "unknown signal state code")
+        if not _all_finite(self.stop_point):  # stop points go into the samples
+            i = int(np.argwhere(~np.isfinite(self.stop_point))[0, 0])
+            raise SceneError(f"{where}: signal of lane id {self.lane_id[i]} at step {self.step[i]} has a non-finite "
+                             f"stop point")
 
 
 @dataclass(frozen=True, eq=False)
@@ -357,7 +395,7 @@ class Scene:
         _check_array(w, "track_category", self.track_category, np.int8, (None,))
         _check(len(self.track_category) in (0, a), w,
                f"track_category has {len(self.track_category)} entries for {a} tracks")
-        _check(bool(np.all((self.track_category >= 0) & (self.track_category <= max(TrackCategory)))), w,
+        _check(bool(np.all((self.track_category >= 0) & (self.track_category <= _TRACK_CATEGORY_MAX))), w,
                "unknown track category code")
         if self.track_names:
             _check(len(set(self.track_names)) == a, w, "track_names are not unique")

@@ -13,9 +13,13 @@ Field numbers: WOMD spec §10 (see scenario.proto). Only Scenario is decoded her
 
 from __future__ import annotations
 
+import sys
 from typing import Any, NamedTuple
 
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from kemp_data._numba import njit
 
@@ -43,6 +47,42 @@ class _Scratch(NamedTuple):
         return cls(u64, u64.view(np.float64), u32, u32.view(np.float32))
 
 
+def _unaligned_load(ll_type: ir.Type, nb_type: types.Type) -> Any:
+    """A numba intrinsic `load(buf, pos)`: the little-endian value at byte `pos` of a uint8 array, read with one
+    unaligned load (no bounds check: the caller has checked that the bytes are inside the message)."""
+
+    @intrinsic
+    def load(typingctx, arr, pos):  # noqa: ANN001, ANN202, ARG001 - numba intrinsic protocol
+        def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202, ARG001
+            data = context.make_array(sig.args[0])(context, builder, args[0]).data
+            ptr = builder.bitcast(builder.gep(data, [args[1]]), ll_type.as_pointer())
+            return builder.load(ptr, align=1, typ=ll_type)
+
+        return nb_type(arr, types.intp), codegen
+
+    return load
+
+
+if sys.byteorder == "little":  # one load per value
+    _ld_f64 = _unaligned_load(ir.DoubleType(), types.float64)
+    _ld_f32 = _unaligned_load(ir.FloatType(), types.float32)
+else:  # pragma: no cover - big-endian hosts: assemble the bytes
+
+    @njit
+    def _ld_f64(buf, pos):
+        u = np.zeros(1, np.uint64)
+        for k in range(8):
+            u[0] |= np.uint64(buf[pos + k]) << np.uint64(8 * k)
+        return u.view(np.float64)[0]
+
+    @njit
+    def _ld_f32(buf, pos):
+        u = np.zeros(1, np.uint32)
+        for k in range(4):
+            u[0] |= np.uint32(buf[pos + k]) << np.uint32(8 * k)
+        return u.view(np.float32)[0]
+
+
 @njit
 def _varint(buf, pos, end):
     if pos < end and buf[pos] < 0x80:  # fast path: tags and small values are one byte
@@ -60,6 +100,17 @@ def _varint(buf, pos, end):
 
 
 @njit
+def _tag(buf, pos, end):
+    """A field key, checked as protobuf does: at most 5 bytes, below 2^32, field number not 0."""
+    if pos < end and 8 <= buf[pos] < 0x80:  # fast path: a one-byte key of field 1..15
+        return np.int64(buf[pos]), pos + 1
+    tag, p = _varint(buf, pos, end)
+    if tag < 8 or tag > 0xFFFFFFFF or p - pos > 5:
+        raise ValueError("invalid field key (field number 0, above 2^29 - 1, or a key longer than 5 bytes)")
+    return tag, p
+
+
+@njit
 def _skip(buf, pos, end, wt):
     if wt == _WT_VARINT:
         _, pos = _varint(buf, pos, end)
@@ -69,19 +120,19 @@ def _skip(buf, pos, end, wt):
         _, pos = _len(buf, pos, end)
     elif wt == _WT_I32:
         pos += 4
-    else:
-        pos = end + 1  # groups (3, 4) and codes 6, 7 do not occur in these messages
+    else:  # groups (3, 4) do not occur in these messages; codes 6, 7 are invalid
+        raise ValueError("unsupported wire type (a group, or an invalid code 6 or 7)")
     if pos <= end:
         return pos
-    raise ValueError("field runs past its message or has an unsupported wire type")
+    raise ValueError("fixed-width field runs past its message")
 
 
 @njit
 def _len(buf, pos, end):
-    n, pos = _varint(buf, pos, end)
-    if 0 <= n <= end - pos:
-        return pos, pos + n
-    raise ValueError("length-delimited field runs past its message")
+    n, p = _varint(buf, pos, end)
+    if 0 <= n <= end - p and p - pos <= 5:  # protobuf reads a length as a varint of at most 5 bytes
+        return p, p + n
+    raise ValueError("length-delimited field runs past its message or its length is over-long")
 
 
 @njit
@@ -120,7 +171,7 @@ def _count_varints(buf, pos, end):
 def _map_point(buf, pos, end, out, row, scr):
     """Merge a MapPoint into out[row] (fields absent in the bytes keep their value)."""
     while pos < end:
-        tag, pos = _varint(buf, pos, end)
+        tag, pos = _tag(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
         if 1 <= fn <= 3 and wt == _WT_I64:
             v, pos = _f64(buf, pos, end, scr)
@@ -172,7 +223,7 @@ def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
             st_f32[row, k] = 0.0
         st_valid[row] = False
     while pos < end:
-        tag, pos = _varint(buf, pos, end)
+        tag, pos = _tag(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
         if 2 <= fn <= 4 and wt == _WT_I64:
             v, pos = _f64(buf, pos, end, scr)
@@ -195,17 +246,32 @@ def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
     """Decode consecutive `states` fields of a Track (the first tag already read) in a tight loop."""
     k = 0
     while True:
-        s3, e3 = _len(buf, p, e)
+        if p < e and buf[p] < 0x80 and buf[p] < e - p:  # a one-byte length inside the message (inline: a call
+            s3 = p + 1  # per state costs more than the whole fast path)
+            e3 = s3 + buf[p]
+        else:
+            s3, e3 = _len(buf, p, e)
         r = row0 + k
         if not fill:
             pass  # counting pass: only the lengths are walked
         elif e3 - s3 == 59 and _state_layout(buf, s3):
             # fast path, kept in this loop (numba inlining of the general decoder is slower than a call)
             for j in range(3):
-                st_f64[r, j] = _f64(buf, s3 + 1 + 9 * j, e3, scr)[0]
+                st_f64[r, j] = _ld_f64(buf, s3 + 1 + 9 * j)
             for j in range(6):
-                st_f32[r, j] = _f32(buf, s3 + 28 + 5 * j, e3, scr)[0]
+                st_f32[r, j] = _ld_f32(buf, s3 + 28 + 5 * j)
             st_valid[r] = buf[s3 + 58] != 0
+        elif (e3 - s3 == 2 and buf[s3] == 0x58 and buf[s3 + 1] < 0x80) or (
+                e3 - s3 == 11 and buf[s3] == 0x21 and buf[s3 + 9] == 0x58 and buf[s3 + 10] < 0x80):
+            # an invalid step: `valid` alone, or center_z and `valid` (how WOMD writes the steps of a track
+            # before it appears and after it leaves); every other field is 0
+            for j in range(3):
+                st_f64[r, j] = 0.0
+            for j in range(6):
+                st_f32[r, j] = 0.0
+            if e3 - s3 == 11:
+                st_f64[r, 2] = _ld_f64(buf, s3 + 1)
+            st_valid[r] = buf[e3 - 1] != 0
         else:
             _object_state(buf, s3, e3, fill, r, st_f64, st_f32, st_valid, scr)
         k += 1
@@ -220,15 +286,19 @@ def _point_run(buf, q, e, tag, fill, row0, pts, scr):
     """Decode consecutive MapPoint fields with the same one-byte tag (the first tag already read)."""
     k = 0
     while True:
-        s4, e4 = _len(buf, q, e)
+        if q < e and buf[q] < 0x80 and buf[q] < e - q:  # a one-byte length inside the message, inline
+            s4 = q + 1
+            e4 = s4 + buf[q]
+        else:
+            s4, e4 = _len(buf, q, e)
         r = row0 + k
         if not fill:
             pass  # counting pass
         elif e4 - s4 == 27 and (buf[s4] == 0x09) & (buf[s4 + 9] == 0x11) & (buf[s4 + 18] == 0x19):
             # fast path: x, y, z present once each, in field order (how WOMD files are written)
-            pts[r, 0] = _f64(buf, s4 + 1, e4, scr)[0]
-            pts[r, 1] = _f64(buf, s4 + 10, e4, scr)[0]
-            pts[r, 2] = _f64(buf, s4 + 19, e4, scr)[0]
+            pts[r, 0] = _ld_f64(buf, s4 + 1)
+            pts[r, 1] = _ld_f64(buf, s4 + 10)
+            pts[r, 2] = _ld_f64(buf, s4 + 19)
         else:
             pts[r, 0] = 0.0
             pts[r, 1] = 0.0
@@ -248,7 +318,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
     end = len(buf)
     pos = 0
     while pos < end:
-        tag, pos = _varint(buf, pos, end)
+        tag, pos = _tag(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
         if fn == 1 and wt == _WT_I64:  # timestamps_seconds, unpacked
             v, pos = _f64(buf, pos, end, scr)
@@ -274,7 +344,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                 trk_type[t] = 0
             p = s
             while p < e:
-                tg, p = _varint(buf, p, e)
+                tg, p = _tag(buf, p, e)
                 f2, w2 = tg >> 3, tg & 7
                 if f2 == 1 and w2 == _WT_VARINT:
                     v, p = _varint(buf, p, e)
@@ -282,7 +352,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                         trk_id[t] = np.int32(v)
                 elif f2 == 2 and w2 == _WT_VARINT:
                     v, p = _varint(buf, p, e)
-                    if fill and 0 <= v <= 4:  # proto2 closed enum: unknown values are not stored
+                    if fill and 0 <= np.int32(v) <= 4:  # proto2 closed enum (an int32): unknown values are not stored
                         trk_type[t] = np.int32(v)
                 elif f2 == 3 and w2 == _WT_LEN:
                     p, k = _state_run(buf, p, e, fill, cnt[C_ST], st_f64, st_f32, st_valid, scr)
@@ -320,11 +390,11 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                 ttp[r, 1] = 0
             p = s
             while p < e:
-                tg, p = _varint(buf, p, e)
+                tg, p = _tag(buf, p, e)
                 f2, w2 = tg >> 3, tg & 7
                 if (f2 == 1 or f2 == 2) and w2 == _WT_VARINT:
                     v, p = _varint(buf, p, e)
-                    if fill and (f2 == 1 or 0 <= v <= 2):
+                    if fill and (f2 == 1 or 0 <= np.int32(v) <= 2):
                         ttp[r, f2 - 1] = np.int32(v)
                 else:
                     p = _skip(buf, p, e, w2)
@@ -336,7 +406,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
             n = 0
             p = s
             while p < e:
-                tg, p = _varint(buf, p, e)
+                tg, p = _tag(buf, p, e)
                 f2, w2 = tg >> 3, tg & 7
                 if f2 == 1 and w2 == _WT_LEN:
                     s3, e3 = _len(buf, p, e)
@@ -348,8 +418,30 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                         ls_stop[r, 1] = 0.0
                         ls_stop[r, 2] = 0.0
                     q = s3
+                    # fast path: lane (a 1- or 2-byte varint), state (1 byte), stop_point (27 bytes: x, y, z),
+                    # once each and in field order, how WOMD writes them; then nothing is left to parse
+                    q2 = -1
+                    if e3 - s3 >= 33 and buf[s3] == 0x08:
+                        if buf[s3 + 1] < 0x80:
+                            q2 = s3 + 2
+                        elif buf[s3 + 2] < 0x80:
+                            q2 = s3 + 3
+                    if (q2 >= 0 and q2 + 31 == e3 and buf[q2] == 0x10 and buf[q2 + 1] < 0x80 and buf[q2 + 2] == 0x1A
+                            and buf[q2 + 3] == 27 and buf[q2 + 4] == 0x09 and buf[q2 + 13] == 0x11
+                            and buf[q2 + 22] == 0x19):
+                        if fill:
+                            lane = np.int64(buf[s3 + 1])
+                            if q2 == s3 + 3:
+                                lane = (lane & 0x7F) | (np.int64(buf[s3 + 2]) << 7)
+                            ls_lane[r] = lane
+                            if buf[q2 + 1] <= 8:
+                                ls_state[r] = np.int32(buf[q2 + 1])
+                            ls_stop[r, 0] = _ld_f64(buf, q2 + 5)
+                            ls_stop[r, 1] = _ld_f64(buf, q2 + 14)
+                            ls_stop[r, 2] = _ld_f64(buf, q2 + 23)
+                        q = e3
                     while q < e3:
-                        tg3, q = _varint(buf, q, e3)
+                        tg3, q = _tag(buf, q, e3)
                         f3, w3 = tg3 >> 3, tg3 & 7
                         if f3 == 1 and w3 == _WT_VARINT:
                             v, q = _varint(buf, q, e3)
@@ -357,7 +449,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                                 ls_lane[r] = v
                         elif f3 == 2 and w3 == _WT_VARINT:
                             v, q = _varint(buf, q, e3)
-                            if fill and 0 <= v <= 8:
+                            if fill and 0 <= np.int32(v) <= 8:
                                 ls_state[r] = np.int32(v)
                         elif f3 == 3 and w3 == _WT_LEN:
                             s4, e4 = _len(buf, q, e3)
@@ -386,7 +478,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
             speed = np.nan
             p = s
             while p < e:
-                tg, p = _varint(buf, p, e)
+                tg, p = _tag(buf, p, e)
                 f2, w2 = tg >> 3, tg & 7
                 if f2 == 1 and w2 == _WT_VARINT:
                     fid, p = _varint(buf, p, e)
@@ -407,13 +499,13 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                 p = e3
                 q = s3
                 while q < e3:
-                    tg3, q = _varint(buf, q, e3)
+                    tg3, q = _tag(buf, q, e3)
                     f3, w3 = tg3 >> 3, tg3 & 7
                     if kind == 3 and f3 == 1 and w3 == _WT_I64:
                         speed, q = _f64(buf, q, e3, scr)
                     elif (kind == 3 or kind == 4 or kind == 5) and f3 == (2 if kind == 3 else 1) and w3 == _WT_VARINT:
                         v, q = _varint(buf, q, e3)
-                        if 0 <= v <= (3 if kind == 3 else (8 if kind == 4 else 2)):
+                        if 0 <= np.int32(v) <= (3 if kind == 3 else (8 if kind == 4 else 2)):
                             sub = np.int32(v)
                     elif ((kind == 3 and f3 == 8) or ((kind == 4 or kind == 5) and f3 == 2)
                           or (kind >= 8 and f3 == 1)) and w3 == _WT_LEN:

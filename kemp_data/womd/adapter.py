@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from kemp_data._numba import njit
 from kemp_data.io.fs import InputPath, as_input
 from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
 from kemp_data.scene import (
@@ -67,6 +68,18 @@ def _ragged(counts: np.ndarray, values: np.ndarray) -> Ragged:
     return Ragged(offsets, values.astype(np.int64, copy=False))
 
 
+@njit
+def _split_f32(f32, size, heading, velocity):
+    """The float32 fields of N object states, f32 (N, 6), into size (N, 3), heading (N,), velocity (N, 2)."""
+    for i in range(f32.shape[0]):
+        size[i, 0] = f32[i, 0]
+        size[i, 1] = f32[i, 1]
+        size[i, 2] = f32[i, 2]
+        heading[i] = f32[i, 3]
+        velocity[i, 0] = f32[i, 4]
+        velocity[i, 1] = f32[i, 5]
+
+
 def _tracks_from_flat(where: str, ids, types, nstates, f64, f32, valid, num_ts: int) -> tuple[Tracks, int]:
     a = len(ids)
     t = num_ts if num_ts > 0 else (int(nstates[0]) if a else 0)
@@ -75,14 +88,17 @@ def _tracks_from_flat(where: str, ids, types, nstates, f64, f32, valid, num_ts: 
         raise SceneError(f"{where}: track id {ids[bad[0]]} has {nstates[bad[0]]} states, expected {t} "
                          f"(one per timestamp)")
     f64 = f64.reshape(a, t, 3)
-    f32 = f32.reshape(a, t, 6)
+    size, heading, velocity = np.empty((a, t, 3), np.float32), np.empty((a, t), np.float32), \
+        np.empty((a, t, 2), np.float32)
+    _split_f32(np.ascontiguousarray(f32, np.float32).reshape(a * t, 6), size.reshape(a * t, 3),
+               heading.reshape(a * t), velocity.reshape(a * t, 2))
     return Tracks(
         ids=ids.astype(np.int64, copy=False),
         object_type=types.astype(np.int8),
         position=np.ascontiguousarray(f64),
-        size=np.ascontiguousarray(f32[:, :, 0:3]),
-        heading=np.ascontiguousarray(f32[:, :, 3]),
-        velocity=np.ascontiguousarray(f32[:, :, 4:6]),
+        size=size,
+        heading=heading,
+        velocity=velocity,
         valid=valid.reshape(a, t),
     ), t
 
