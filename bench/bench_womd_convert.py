@@ -3,14 +3,18 @@
     python bench/bench_womd_convert.py [--scenarios 64] [--files 2] [--workdir DIR] [--json FILE]
 
 Generates realistic synthetic scenarios (80 tracks x 91 steps, ~20,000 map points, like real WOMD) with
-kemp's own generator, then measures on the same files, one process, one core:
+kemp's own generator, then measures on the same files, one process, one core, as CPU seconds of this
+process (the per-core cost; wall time is shown too, but other processes on the machine disturb it):
   - framing only: TFRecord read + both CRC-32C checks (MB/s)
-  - protobuf parse: `Scenario.FromString` (upb) of every record, no field access (MB/s)
-  - kemp numba decode: wire bytes -> Scene arrays (MB/s, scenarios/s)
+  - protobuf parse: `Scenario.FromString` (upb) of every record, no field access (MB/s): the yardstick; every
+    row also gives its throughput as a multiple of this one ("x parse")
+  - kemp numba decode: wire bytes -> Scene arrays (MB/s, scenarios/s), and -> validated Scene
   - naive extraction: protobuf parse + per-field attribute access into lists, as MTR/ScenarioNet do
   - end to end: kemp-preprocess (numba decoder, and protobuf decoder), scenarios/s and samples/s
+  - where the end-to-end time goes, per scenario (framing, decode, Scene, vectorize, shard, tracks table)
   - bytes on disk per sample, shard bytes / raw TFRecord bytes
   - peak RSS of a conversion of 1, 2 and 4 files in a fresh process (memory flat in the number of files)
+  - the load average at the start and end of the timed part (other processes share the cores)
 """
 
 from __future__ import annotations
@@ -43,14 +47,71 @@ def _generate(workdir: Path, scenarios: int, files: int) -> list[Path]:
     return paths
 
 
-def _timeit(fn, repeat: int = 2) -> tuple[float, float]:  # noqa: ANN001
-    """Best (wall seconds, CPU seconds of this process) over `repeat` runs. CPU time is the per-core cost and
-    is far less disturbed than wall time when other processes share the machine."""
-    best = (float("inf"), float("inf"))
+def _timeit(fn, repeat: int = 3) -> tuple[float, float]:  # noqa: ANN001
+    """(Best wall seconds, best CPU seconds of this process) over `repeat` runs, each minimum on its own. CPU
+    time is the per-core cost and is far less disturbed than wall time when other processes share the
+    machine (it still rises when a process on the sibling hyperthread competes for the core)."""
+    wall, cpu = float("inf"), float("inf")
     for _ in range(repeat):
         t, c = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, (time.perf_counter() - t, time.process_time() - c))
+        wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+    return wall, cpu
+
+
+def _breakdown(files: list[Path], out: Path, repeat: int = 2) -> dict[str, float]:
+    """CPU ms per scenario of each step of a conversion, run as the pipeline runs them (one scene at a time,
+    one shard and one tracks table per file); the best of `repeat` runs."""
+    from kemp_data.io.tfrecord import ReadStats, read_tfrecord
+    from kemp_data.shards.tracks import ScenarioTracks, TracksWriter
+    from kemp_data.shards.writer import ShardWriter
+    from kemp_data.vectorize.config import VectorizeConfig
+    from kemp_data.vectorize.sample import vectorize_scene
+    from kemp_data.womd._wire import decode_scenario_arrays
+    from kemp_data.womd.adapter import looks_like_tf_example, scene_from_arrays
+
+    config = VectorizeConfig.for_dataset("womd")
+    clock = time.process_time
+    out.mkdir(parents=True, exist_ok=True)
+    best: dict[str, float] = {}
+    for _ in range(repeat):
+        acc = dict.fromkeys(("framing", "decode", "Scene", "vectorize", "shard", "tracks table"), 0.0)
+        n = 0
+        start = clock()
+        for i, f in enumerate(files):
+            with ShardWriter(out / f"part-{i}.parquet", config) as shard, \
+                    TracksWriter(out / f"tracks-{i}.parquet") as tw:
+                records = iter(read_tfrecord(f, stats=ReadStats()))
+                while True:
+                    c0 = clock()
+                    rec = next(records, None)
+                    c1 = clock()
+                    acc["framing"] += c1 - c0
+                    if rec is None:
+                        break
+                    looks_like_tf_example(rec.payload)
+                    arrays = decode_scenario_arrays(rec.payload)
+                    c2 = clock()
+                    scene = scene_from_arrays(arrays)
+                    c3 = clock()
+                    batch, _ = vectorize_scene(scene, config)
+                    c4 = clock()
+                    shard.write(batch)
+                    c5 = clock()
+                    tw.write(ScenarioTracks.from_scene(scene))
+                    c6 = clock()
+                    acc["decode"] += c2 - c1
+                    acc["Scene"] += c3 - c2
+                    acc["vectorize"] += c4 - c3
+                    acc["shard"] += c5 - c4
+                    acc["tracks table"] += c6 - c5
+                    n += 1
+                c7 = clock()
+            acc["tracks table"] += clock() - c7  # closing: the tracks table's last flush (and the shard's footer)
+        acc["total"] = clock() - start
+        per = {k: 1e3 * v / n for k, v in acc.items()}
+        if not best or per["total"] < best["total"]:
+            best = per
     return best
 
 
@@ -115,16 +176,30 @@ def main() -> int:
     decode_scenario(payloads[0])  # compile / load the numba cache outside the timings
 
     rows = []
+    load_start = os.getloadavg()
 
     def row(name: str, timing: tuple[float, float], scenarios: int = n, extra: str = "") -> None:
         seconds, cpu = timing
         rows.append({"step": name, "seconds": seconds, "cpu_seconds": cpu, "MB_per_s": mb / seconds,
-                     "scenarios_per_s": scenarios / seconds, "scenarios_per_cpu_s": scenarios / cpu, "note": extra})
+                     "MB_per_cpu_s": mb / cpu, "scenarios_per_s": scenarios / seconds,
+                     "scenarios_per_cpu_s": scenarios / cpu, "note": extra})
 
-    row("framing + CRC only", _timeit(lambda: [None for f in files for _ in read_tfrecord(f)]))
-    row("protobuf parse (upb), no field access", _timeit(lambda: [parse_scenario(p) for p in payloads]))
-    row("kemp numba decode -> arrays", _timeit(lambda: [decode_scenario_arrays(p) for p in payloads]))
-    row("kemp numba decode -> Scene (validated)", _timeit(lambda: [decode_scenario(p) for p in payloads]))
+    # The fast steps are timed in interleaved rounds, so that a burst of load from other processes hits them
+    # alike and their ratios to the bare parse stay meaningful.
+    fast = {
+        "framing + CRC only": lambda: [None for f in files for _ in read_tfrecord(f)],
+        "protobuf parse (upb), no field access": lambda: [parse_scenario(p) for p in payloads],
+        "kemp numba decode -> arrays": lambda: [decode_scenario_arrays(p) for p in payloads],
+        "kemp numba decode -> Scene (validated)": lambda: [decode_scenario(p) for p in payloads],
+    }
+    best = {name: (float("inf"), float("inf")) for name in fast}
+    for _ in range(5):
+        for name, fn in fast.items():
+            wall, cpu = _timeit(fn, repeat=1)
+            best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
+    for name in fast:
+        row(name, best[name])
+    parse_rate = rows[1]["scenarios_per_cpu_s"]
     row("naive: protobuf parse + attribute access", _timeit(lambda: [_naive_extract(parse_scenario(p))
                                                                        for p in payloads], repeat=1))
     row("protobuf decode -> Scene", _timeit(lambda: [decode_scenario(p, "protobuf") for p in payloads], repeat=1))
@@ -132,13 +207,25 @@ def main() -> int:
     out = tmp / "shards"
     convert_womd(files[:1], tmp / "warmup", overwrite=True)  # load the numba caches outside the timings
     results = {}
-    for decoder in ("numba", "protobuf"):
-        t, c = time.perf_counter(), time.process_time()
-        summary = convert_womd(files, out, overwrite=True, decoder=decoder)
-        secs, cpu = time.perf_counter() - t, time.process_time() - c
+    for decoder, repeat in (("numba", 3), ("protobuf", 1)):
+        wall, cpu = float("inf"), float("inf")
+        for _ in range(repeat):
+            t, c = time.perf_counter(), time.process_time()
+            summary = convert_womd(files, out, overwrite=True, decoder=decoder)
+            wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+            if decoder == "numba":  # the yardstick again, right after: a fair ratio under changing load
+                parse_cpu = _timeit(fast["protobuf parse (upb), no field access"], repeat=1)[1]
+                parse_rate = max(parse_rate, n / parse_cpu)
         results[decoder] = summary
-        row(f"end to end, kemp-preprocess --decoder {decoder}", (secs, cpu),
+        row(f"end to end, kemp-preprocess --decoder {decoder}", (wall, cpu),
             extra=f"{summary.samples / cpu:.0f} samples per CPU-s")
+    breakdown = _breakdown(files, tmp / "breakdown", repeat=3)
+    load_end = os.getloadavg()
+    parse_row = rows[1]  # its best CPU time over all rounds, those between the end-to-end runs included
+    parse_row["cpu_seconds"] = n / parse_rate
+    parse_row["MB_per_cpu_s"], parse_row["scenarios_per_cpu_s"] = mb * parse_rate / n, parse_rate
+    for r in rows:
+        r["x_parse"] = r["scenarios_per_cpu_s"] / parse_rate
     s = results["numba"]
     size = {"raw_tfrecord_bytes": raw_bytes, "shard_bytes": s.bytes_written, "samples": s.samples,
             "bytes_per_sample": s.bytes_written / max(1, s.samples), "shard_to_raw": s.bytes_written / raw_bytes}
@@ -159,19 +246,31 @@ def main() -> int:
     info = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
             "python": platform.python_version(), "scenarios": n, "files": len(files),
             "raw_mb": round(mb, 1), "mean_scenario_kb": round(raw_bytes / n / 1e3, 1), "generate_s": round(gen_s, 1)}
+    info["load_average_start"] = [round(v, 2) for v in load_start]
+    info["load_average_end"] = [round(v, 2) for v in load_end]
     print(f"# WOMD conversion benchmark: {info}")
-    print(f"load average at start: {os.getloadavg()[0]:.2f} (other processes share these {os.cpu_count()} cores)")
-    print(f"{'step':48s} {'wall s':>8s} {'CPU s':>8s} {'MB/s':>8s} {'scen/s':>8s} {'scen/CPU-s':>10s}  note")
+    print(f"load average (1, 5, 15 min) at start {load_start[0]:.2f} {load_start[1]:.2f} {load_start[2]:.2f}, "
+          f"at end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f} (other processes share these "
+          f"{os.cpu_count()} cores)")
+    print(f"{'step':48s} {'wall s':>8s} {'CPU s':>8s} {'MB/CPU-s':>9s} {'scen/s':>8s} {'scen/CPU-s':>10s} "
+          f"{'x parse':>8s}  note")
     for r in rows:
-        print(f"{r['step']:48s} {r['seconds']:8.3f} {r['cpu_seconds']:8.3f} {r['MB_per_s']:8.1f} "
-              f"{r['scenarios_per_s']:8.1f} {r['scenarios_per_cpu_s']:10.1f}  {r['note']}")
+        print(f"{r['step']:48s} {r['seconds']:8.3f} {r['cpu_seconds']:8.3f} {r['MB_per_cpu_s']:9.1f} "
+              f"{r['scenarios_per_s']:8.1f} {r['scenarios_per_cpu_s']:10.1f} {r['x_parse']:8.2f}  {r['note']}")
+    e2e = next(r for r in rows if r["step"].endswith("--decoder numba"))
+    dec = next(r for r in rows if r["step"] == "kemp numba decode -> arrays")
+    print(f"\nend to end / bare protobuf parse = {e2e['x_parse']:.2f}; numba decode / bare protobuf parse = "
+          f"{dec['x_parse']:.2f} (throughput ratios, per CPU-second)")
+    print("where the end-to-end CPU time goes, ms per scenario (pipeline order, best of 3): "
+          + ", ".join(f"{k} {v:.2f}" for k, v in breakdown.items()))
     print(f"\nshards: {size['shard_bytes']:,} bytes for {size['samples']} samples = "
           f"{size['bytes_per_sample'] / 1e3:.1f} kB/sample; shard/raw = {size['shard_to_raw']:.3f}")
     print("peak RSS of a fresh conversion process:")
     for m in mem:
         print(f"  {m['files']} file(s): {m['peak_rss_mb']:.0f} MB ({m['seconds']:.1f} s)")
     if args.json:
-        args.json.write_text(json.dumps({"info": info, "rows": rows, "size": size, "memory": mem}, indent=2))
+        args.json.write_text(json.dumps({"info": info, "rows": rows, "size": size, "memory": mem,
+                                         "breakdown_ms_per_scenario": breakdown}, indent=2))
     shutil.rmtree(tmp, ignore_errors=True)
     return 0
 

@@ -18,7 +18,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from kemp_data._numba import njit
 from kemp_data.scene import Scene
+from kemp_data.shards.writer import ZSTD_LEVEL
 
 # Feature order of `states`, the one the official WOMD metrics op takes.
 STATE_FEATURES = ("x", "y", "length", "width", "heading", "velocity_x", "velocity_y")
@@ -51,19 +53,46 @@ class ScenarioTracks:
         idx = np.flatnonzero(keep)
         new_index = np.full(tr.num_tracks, -1, np.int64)
         new_index[idx] = np.arange(len(idx))
-        states = np.concatenate([
-            tr.position[idx, :, :2], tr.size[idx, :, :2].astype(np.float64),
-            tr.heading[idx, :, None], tr.velocity[idx],
-        ], axis=-1)
+        states = np.empty((len(idx), tr.num_steps, len(STATE_FEATURES)))
+        _gather_states(idx, tr.position, tr.size, tr.heading, tr.velocity, states)
         return ScenarioTracks(
             dataset=scene.dataset, scenario_id=scene.scenario_id, current_index=scene.current_index,
-            track_id=tr.ids[idx], object_type=tr.object_type[idx], states=np.ascontiguousarray(states),
+            track_id=tr.ids[idx], object_type=tr.object_type[idx], states=states,
             valid=tr.valid[idx], tracks_to_predict=new_index[scene.tracks_to_predict].astype(np.int32),
             difficulty=scene.predict_difficulty.copy(),
             sdc_index=int(new_index[scene.sdc_index]) if scene.sdc_index >= 0 else -1,
             track_name=tuple(scene.track_names[i] for i in idx) if scene.track_names else (),
         )
 
+
+@njit
+def _gather_states(idx, position, size, heading, velocity, out):
+    """out (A, T, 7) float64 ← STATE_FEATURES of tracks idx (A,): x, y (position, float64), length, width,
+    heading, velocity x, y (float32, widened exactly)."""
+    for a in range(len(idx)):
+        j = idx[a]
+        for t in range(out.shape[1]):
+            out[a, t, 0] = position[j, t, 0]
+            out[a, t, 1] = position[j, t, 1]
+            out[a, t, 2] = size[j, t, 0]
+            out[a, t, 3] = size[j, t, 1]
+            out[a, t, 4] = heading[j, t]
+            out[a, t, 5] = velocity[j, t, 0]
+            out[a, t, 6] = velocity[j, t, 1]
+
+
+def _list_array(parts: list[np.ndarray], dtype: np.dtype | type, value_type: pa.DataType) -> pa.ListArray:
+    """A list column from one numpy array per row, built from the concatenated values and their offsets (a
+    sequence of arrays would go through Python objects, element by element)."""
+    offsets = np.zeros(len(parts) + 1, np.int32)
+    np.cumsum([len(x) for x in parts], out=offsets[1:])
+    values = np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
+    return pa.ListArray.from_arrays(pa.array(offsets, pa.int32()), pa.array(values, value_type))
+
+
+# Min/max statistics are kept for the scalar columns only: nothing filters on the values inside the lists, and
+# computing them for ~50,000 states per scenario costs more than encoding them.
+_STATISTICS = ["dataset", "scenario_id", "current_index", "num_tracks", "num_steps", "sdc_index"]
 
 SCHEMA = pa.schema([
     pa.field("dataset", pa.string(), nullable=False),
@@ -96,7 +125,8 @@ class TracksWriter:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", use_dictionary=["dataset"])
+        self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", compression_level=ZSTD_LEVEL,
+                                        use_dictionary=["dataset"], write_statistics=_STATISTICS)
         self._rows: list[ScenarioTracks] = []
 
     def write(self, st: ScenarioTracks) -> None:
@@ -108,22 +138,26 @@ class TracksWriter:
         if not self._rows:
             return
         r = self._rows
-        cols = {
-            "dataset": [x.dataset for x in r],
-            "scenario_id": [x.scenario_id for x in r],
-            "current_index": [x.current_index for x in r],
-            "num_tracks": [len(x.track_id) for x in r],
-            "num_steps": [x.valid.shape[1] for x in r],
-            "track_id": [x.track_id for x in r],
-            "object_type": [x.object_type for x in r],
-            "states": [x.states.reshape(-1) for x in r],
-            "valid": [x.valid.reshape(-1) for x in r],
-            "tracks_to_predict": [x.tracks_to_predict for x in r],
-            "difficulty": [x.difficulty for x in r],
-            "sdc_index": [x.sdc_index for x in r],
-            "track_name": [list(x.track_name) for x in r],
-        }
-        self._writer.write_table(pa.table(cols, schema=SCHEMA))
+        names = [list(x.track_name) for x in r]
+        name_offsets = np.zeros(len(r) + 1, np.int32)
+        np.cumsum([len(x) for x in names], out=name_offsets[1:])
+        cols = [
+            pa.array([x.dataset for x in r], pa.string()),
+            pa.array([x.scenario_id for x in r], pa.string()),
+            pa.array([x.current_index for x in r], pa.int32()),
+            pa.array([len(x.track_id) for x in r], pa.int32()),
+            pa.array([x.valid.shape[1] for x in r], pa.int32()),
+            _list_array([x.track_id for x in r], np.int64, pa.int64()),
+            _list_array([x.object_type for x in r], np.int8, pa.int8()),
+            _list_array([x.states.reshape(-1) for x in r], np.float64, pa.float64()),
+            _list_array([x.valid.reshape(-1) for x in r], np.bool_, pa.bool_()),
+            _list_array([x.tracks_to_predict for x in r], np.int32, pa.int32()),
+            _list_array([x.difficulty for x in r], np.int8, pa.int8()),
+            pa.array([x.sdc_index for x in r], pa.int32()),
+            pa.ListArray.from_arrays(pa.array(name_offsets, pa.int32()),
+                                     pa.array([n for x in names for n in x], pa.string())),
+        ]
+        self._writer.write_table(pa.Table.from_arrays(cols, schema=SCHEMA))
         self._rows = []
 
     def close(self) -> None:

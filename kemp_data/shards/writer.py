@@ -20,24 +20,70 @@ FORMATS = ("parquet", "npz")
 EXTENSION = {"parquet": ".parquet", "npz": ".npz"}
 
 
+# zstd level of the Parquet files (shards and tracks tables). -1, the first of zstd's fast levels, writes a
+# conversion ~10% faster than level 1 for ~4% more bytes (shards + tracks / raw: 0.230 instead of 0.221 on
+# bench/bench_womd_convert.py's data), far inside the 0.5 budget.
+ZSTD_LEVEL = -1
+
+
 def shard_name(index: int, total: int, fmt: str) -> str:
     return f"part-{index:05d}-of-{total:05d}{EXTENSION[fmt]}"
 
 
-def to_arrow(batch: dict[str, np.ndarray], schema: pa.Schema) -> pa.RecordBatch:
-    """Column arrays (leading sample axis) → a RecordBatch of `schema` (fixed-size lists, flattened)."""
-    arrays = []
+_FLAT, _FIXED_LIST, _STRING = 0, 1, 2
+
+
+_PLANS: dict[int, tuple[pa.Schema, tuple[tuple[str, int, pa.DataType, pa.DataType], ...]]] = {}
+
+
+def _arrow_plan(schema: pa.Schema) -> tuple[tuple[str, int, pa.DataType, pa.DataType], ...]:
+    """Per field of `schema`: (name, kind, value type, type), looked up once per schema object rather than per
+    batch (the type accessors cost more than the conversions of a small batch; hashing a schema does too)."""
+    hit = _PLANS.get(id(schema))
+    if hit is not None and hit[0] is schema:
+        return hit[1]
+    plan = []
     for field in schema:
-        a = batch[field.name]
-        if pa.types.is_fixed_size_list(field.type):
-            flat = np.ascontiguousarray(a).reshape(-1)
-            arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(flat, type=field.type.value_type),
-                                                            field.type.list_size))
-        elif pa.types.is_string(field.type):
+        t = field.type
+        if pa.types.is_fixed_size_list(t):
+            plan.append((field.name, _FIXED_LIST, t.value_type, t))
+        elif pa.types.is_string(t):
+            plan.append((field.name, _STRING, t, t))
+        else:
+            plan.append((field.name, _FLAT, t, t))
+    if len(_PLANS) >= 8:
+        _PLANS.clear()
+    _PLANS[id(schema)] = (schema, tuple(plan))
+    return _PLANS[id(schema)][1]
+
+
+def to_arrow(batch: dict[str, np.ndarray], schema: pa.Schema) -> pa.RecordBatch:
+    """Column arrays (leading sample axis) → a RecordBatch of `schema` (fixed-size lists, flattened; numeric
+    arrays are wrapped without a copy)."""
+    arrays = []
+    for name, kind, value_type, t in _arrow_plan(schema):
+        a = batch[name]
+        if kind == _FIXED_LIST:
+            flat = a.reshape(-1)  # a view when C-contiguous, else a C-contiguous copy
+            arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(flat, type=value_type), type=t))
+        elif kind == _STRING:
             arrays.append(pa.array([str(x) for x in a], pa.string()))
         else:
-            arrays.append(pa.array(np.ascontiguousarray(a), type=field.type))
+            arrays.append(pa.array(np.ascontiguousarray(a), type=t))
     return pa.RecordBatch.from_arrays(arrays, schema=schema)
+
+
+def _float_encodings(schema: pa.Schema) -> dict[str, str]:
+    """BYTE_STREAM_SPLIT for every float column (leaf paths): the bytes of each significance are stored
+    together, which zstd compresses better than whole floats, at the same speed. Dictionary encoding, the
+    default, is off for them (it never pays for coordinates): `use_dictionary` names scenario_id only."""
+    out = {}
+    for field in schema:
+        t = field.type.value_type if pa.types.is_fixed_size_list(field.type) else field.type
+        if pa.types.is_floating(t):
+            out[field.name + ".list.element" if pa.types.is_fixed_size_list(field.type) else field.name] = \
+                "BYTE_STREAM_SPLIT"
+    return out
 
 
 def crc32c_file(path: Path) -> str:
@@ -53,7 +99,7 @@ class ShardWriter:
     """Writes one shard. Use as a context manager: the file appears under its final name only on success."""
 
     def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
-                 compression_level: int = 1) -> None:
+                 compression_level: int = ZSTD_LEVEL) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"unknown shard format {fmt!r} (choose from {', '.join(FORMATS)})")
         self.path = Path(path)
@@ -71,6 +117,7 @@ class ShardWriter:
             self._writer = pq.ParquetWriter(
                 self._tmp, self.schema, compression="zstd", compression_level=compression_level,
                 use_dictionary=["scenario_id"], write_statistics=["scenario_id", "track_id"],
+                column_encoding=_float_encodings(self.schema),
             )
 
     def write(self, batch: dict[str, np.ndarray]) -> None:
