@@ -75,8 +75,12 @@ def main() -> None:
 @click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Output shard folder.")
 @click.option("--decoder", type=click.Choice(["numba", "protobuf"]), default="numba", show_default=True,
               help="Scenario decoder: the fast wire-format decoder, or protobuf objects (reference).")
+@click.option("--records-per-shard", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Cut each input file into shards of at most this many scenarios (0: one shard per file), so "
+              "that a few large files still keep many workers busy.")
 @_vectorize_options
-def womd(inputs: tuple[str, ...], out: Path, decoder: str, targets: str, target_types: tuple[str, ...],
+def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: int, targets: str,
+         target_types: tuple[str, ...],
          max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float,
          max_signals: int, fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool,
          executor: str, address: str | None) -> None:
@@ -99,11 +103,16 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, targets: str, target_
         from kemp_data.pipeline import expand_inputs
         from kemp_data.womd import PATTERNS
 
-        total = sum(input_size(p) for p in expand_inputs(inputs, PATTERNS))
+        files = expand_inputs(inputs, PATTERNS)
+        total = sum(input_size(p) for p in files)
+        if workers > len(files) and not records_per_shard:
+            click.echo(f"note: {len(files)} input file(s) for {workers} workers: pass --records-per-shard N to cut "
+                       "files into more shards", err=True)
         with progress_bar(total, disable=quiet) as update:
             summary = convert_womd(inputs, out, config, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
                                    decoder=decoder, progress=update, workers=workers,  # type: ignore[arg-type]
-                                   executor=executor, address=address, resume=resume)
+                                   executor=executor, address=address, resume=resume,
+                                   records_per_shard=records_per_shard)
     click.echo(summary.describe())
 
 

@@ -3,14 +3,13 @@
 One shard per input file (`part-00003-of-00016` is input file 3 of 16, in sorted order), so a shard is a
 pure function of its source. Datasets with one small file per scenario (Argoverse) pass a `group` function
 instead: shard i then holds the i-th group of files (see `chunk_files`), still a pure function of its
-sources. Because of that, the output does not depend on how the work is spread:
+sources. Large files can be cut into shards of at most `records_per_shard` records (record spans of the
+file, found by reading only its record headers), again a function of the inputs and options alone. So the
+output does not depend on how the work is spread:
 
 - `workers=1` converts shard after shard in this process;
 - `workers=N` runs the shards on N local processes, and `executor="ray"` as Ray tasks (a local Ray
-  instance or a cluster). When there are fewer shards than workers can use, shards are cut into pieces
-  (record spans of one TFRecord file, or runs of a group's files); a piece's samples go to a temporary file,
-  and once all its pieces are done one task writes the shard from them, in order, through the same writer
-  a serial run uses. Shards, tracks tables and the manifest are byte for byte those of a one-worker run.
+  instance or a cluster). Shards, tracks tables and the manifest are byte for byte those of a one-worker run.
 
 Every shard is written into a staging folder inside the output folder (`.staging-<fingerprint>`, named
 after the inputs and options), under a temporary name renamed when complete, and recorded in a small
@@ -26,9 +25,7 @@ import contextlib
 import errno
 import hashlib
 import json
-import math
 import os
-import pickle
 import queue
 import shutil
 import threading
@@ -39,7 +36,6 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from kemp_data import __version__
-from kemp_data.io.crc import combine_hex
 from kemp_data.io.fs import as_input, expand_url, input_identity, input_size, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
@@ -54,7 +50,6 @@ EXECUTORS = ("local", "ray")
 LOCK = ".kemp-lock"
 _STAGING = ".staging-"
 _DONE = "done"  # sub-folder of the staging folder: one JSON per finished shard
-_PIECES = "pieces"  # sub-folder of the staging folder: finished pieces of shards not yet written
 
 
 class ConversionError(RuntimeError):
@@ -65,7 +60,8 @@ class SceneReader(Protocol):
     """Turns one input file (or a span of it) into scenes, filling the ReadStats it is given.
 
     Readers are sent to worker processes, so they must pickle (a dataclass of options, not a closure).
-    A reader that can cut a file into record spans also has `spans(path, pieces) -> list[Span] | None`.
+    A reader that can cut a file into record spans also has `spans(path, max_records) -> list[Span] | None`:
+    consecutive spans of at most `max_records` records covering the file (None when it cannot be cut).
     """
 
     def __call__(self, path: Path, stats: ReadStats, span: Span | None = None) -> Iterator[Scene]: ...
@@ -81,6 +77,7 @@ class InputFile:
     records: int
     skipped_records: int
     payload_format: str = ""
+    span: tuple[int, int] | None = None  # the bytes [start, end) of the file this shard holds, when cut
 
 
 @dataclass
@@ -102,10 +99,14 @@ class SourceResult:
     payload_format: str = ""
     # The shard's input files when it holds several (then path is the first, bytes and counts are totals).
     inputs: list[InputFile] = field(default_factory=list)
+    span: tuple[int, int] | None = None  # the byte range of `path` the shard holds, when files are cut
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> SourceResult:
-        return SourceResult(**{**d, "inputs": [InputFile(**f) for f in d.get("inputs", [])]})
+        span = tuple(d["span"]) if d.get("span") is not None else None
+        inputs = [InputFile(**{**f, "span": tuple(f["span"]) if f.get("span") is not None else None})
+                  for f in d.get("inputs", [])]
+        return SourceResult(**{**d, "inputs": inputs, "span": span})
 
 
 @dataclass
@@ -228,15 +229,7 @@ class ShardTask:
     name: str  # part-00003-of-00016.parquet
     tracks: str  # tracks-00003-of-00016.parquet
     files: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class Piece:
-    """Part of a shard: a span of its one TFRecord file, or a run of its files."""
-
-    shard: int
-    index: int
-    files: tuple[tuple[str, Span | None], ...]
+    span: Span | None = None  # the records of files[0] this shard holds, when large files are cut
 
 
 @dataclass(frozen=True)
@@ -252,12 +245,14 @@ class Job:
 
 
 def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str, Any],
-                groups: Sequence[Sequence[Path]]) -> str:
-    """A hash of everything the output depends on: inputs (absolute path, size), dataset, format, options."""
+                tasks: Sequence[ShardTask]) -> str:
+    """A hash of everything the output depends on: inputs (absolute path or URL, size, the span of a cut
+    file), dataset, format, options, kemp version."""
     spec = {
         "schema_version": SCHEMA_VERSION, "kemp_version": __version__, "dataset": dataset, "format": fmt,
         "config": config.to_dict(), "extra": extra,
-        "shards": [[[input_identity(p), input_size(p)] for p in g] for g in groups],
+        "shards": [[[input_identity(as_input(p)), input_size(as_input(p))] for p in t.files]
+                   + ([[t.span.start, t.span.end]] if t.span is not None else []) for t in tasks],
     }
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -314,7 +309,7 @@ def _write_error(path: Path, exc: OSError) -> ConversionError:
         reason = "output is not writable"
     for folder in path.parents:  # name the shard being written by the name it will have
         if folder.name.startswith(_STAGING):
-            name = path.name.split(".piece-")[0]
+            name = path.name
             path = folder.parent / (name[: -len(".json")] if name.endswith(".json") else name)
             break
     return ConversionError(f"{path}: cannot write the shard: {reason}; no shard of this run was committed")
@@ -342,7 +337,7 @@ def _finish(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, 
         shard_bytes=(staging / task.name).stat().st_size, shard_crc32c=crc32c_file(staging / task.name),
         tracks_file=task.tracks, tracks_bytes=(staging / task.tracks).stat().st_size,
         tracks_crc32c=crc32c_file(staging / task.tracks), payload_format=first.payload_format,
-        inputs=inputs if job.grouped else [],
+        inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
     )
     done = staging / _DONE / f"{task.name}.json"
     tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
@@ -365,119 +360,24 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
             for name in task.files:
                 path = as_input(name)
                 stats = ReadStats()
-                for scene in job.reader(path, stats):  # type: ignore[arg-type]
+                span = task.span
+                start = span.start if span is not None else 0
+                scenes = job.reader(path, stats, span) if span is not None else job.reader(path, stats)
+                for scene in scenes:  # type: ignore[arg-type]
                     batch, skipped = vectorize_scene(scene, job.config)
                     writer.write(batch)
                     twriter.write(ScenarioTracks.from_scene(scene))
                     scenarios += 1
                     samples += len(batch["track_id"])
                     skipped_targets += skipped
-                    report(done_bytes + stats.bytes_read, scenarios)
-                size = input_size(path)
+                    report(done_bytes + stats.bytes_read - start, scenarios)
+                size = span.end - span.start if span is not None else input_size(path)
                 done_bytes += size
                 inputs.append(InputFile(path=name, bytes=size, crc32c=stats.crc32c, records=stats.records,
-                                        skipped_records=stats.skipped, payload_format=stats.payload_format))
+                                        skipped_records=stats.skipped, payload_format=stats.payload_format,
+                                        span=(span.start, span.end) if span is not None else None))
         report(done_bytes, scenarios, final=True)
         return _finish(job, task, inputs, scenarios, samples, skipped_targets)
-
-
-@dataclass
-class PieceInput:
-    path: str
-    span: Span | None
-    bytes: int  # bytes of the span (or of the whole file)
-    crc32c: str  # of those bytes
-    records: int
-    skipped_records: int
-    payload_format: str
-
-
-@dataclass
-class PieceResult:
-    shard: int
-    index: int
-    file: str
-    inputs: list[PieceInput]
-    scenarios: int
-    samples: int
-    skipped_targets: int
-
-
-def _piece_file(job: Job, task_name: str, index: int) -> Path:
-    return Path(job.staging) / _PIECES / f"{task_name}.piece-{index:05d}.pkl"
-
-
-def write_piece(job: Job, task: ShardTask, piece: Piece) -> PieceResult:
-    """Read and vectorize one piece of a shard into a temporary file of pickled (batch, tracks) per scenario."""
-    out = _piece_file(job, task.name, piece.index)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    report = _Reporter(f"{task.name}#{piece.index}", None)
-    scenarios = samples = skipped_targets = 0
-    done_bytes = 0
-    inputs: list[PieceInput] = []
-    with _writing(out):
-        try:
-            with open(tmp, "wb") as f:
-                for name, span in piece.files:
-                    path = as_input(name)
-                    stats = ReadStats()
-                    start = span.start if span is not None else 0
-                    for scene in job.reader(path, stats, span):
-                        batch, skipped = vectorize_scene(scene, job.config)
-                        pickle.dump((batch, ScenarioTracks.from_scene(scene)), f, protocol=pickle.HIGHEST_PROTOCOL)
-                        scenarios += 1
-                        samples += len(batch["track_id"])
-                        skipped_targets += skipped
-                        report(done_bytes + stats.bytes_read - start, scenarios)
-                    nbytes = span.end - span.start if span is not None else input_size(path)
-                    done_bytes += nbytes
-                    inputs.append(PieceInput(name, span, nbytes, stats.crc32c, stats.records, stats.skipped,
-                                             stats.payload_format))
-            os.replace(tmp, out)
-        finally:
-            tmp.unlink(missing_ok=True)
-    report(done_bytes, scenarios, final=True)
-    return PieceResult(task.index, piece.index, str(out), inputs, scenarios, samples, skipped_targets)
-
-
-def assemble_shard(job: Job, task: ShardTask, pieces: list[PieceResult]) -> SourceResult:
-    """Write a shard from its finished pieces, in order, through the same writers as `write_shard`."""
-    staging = Path(job.staging)
-    pieces = sorted(pieces, key=lambda p: p.index)
-    with _writing(staging / task.name):
-        with ShardWriter(staging / task.name, job.config, job.fmt) as writer, \
-                TracksWriter(staging / task.tracks) as twriter:
-            for piece in pieces:
-                with open(piece.file, "rb") as f:
-                    while True:
-                        try:
-                            batch, tracks = pickle.load(f)
-                        except EOFError:
-                            break
-                        writer.write(batch)
-                        twriter.write(tracks)
-        # One InputFile per input file: the pieces of a file (spans, in order) combine into it.
-        inputs: list[InputFile] = []
-        parts: dict[str, list[PieceInput]] = {}
-        for piece in pieces:
-            for pi in piece.inputs:
-                parts.setdefault(pi.path, []).append(pi)
-        for name in task.files:
-            ps = parts[name]
-            formats = {p.payload_format for p in ps if p.payload_format}
-            if len(formats) > 1:
-                raise ConversionError(f"{name}: records of more than one format ({', '.join(sorted(formats))}); "
-                                      "a file holds one format")
-            crc = ps[0].crc32c if len(ps) == 1 else combine_hex([(p.crc32c, p.bytes) for p in ps])
-            inputs.append(InputFile(path=name, bytes=sum(p.bytes for p in ps), crc32c=crc,
-                                    records=sum(p.records for p in ps),
-                                    skipped_records=sum(p.skipped_records for p in ps),
-                                    payload_format=formats.pop() if formats else ""))
-        result = _finish(job, task, inputs, sum(p.scenarios for p in pieces), sum(p.samples for p in pieces),
-                         sum(p.skipped_targets for p in pieces))
-    for piece in pieces:
-        Path(piece.file).unlink(missing_ok=True)
-    return result
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -565,7 +465,7 @@ class _RayExecutor:
             except Exception as exc:  # noqa: BLE001 - Ray raises many kinds; the user needs the message
                 raise ConversionError(f"cannot start or reach Ray{f' at {address}' if address else ''}: "
                                       f"{str(exc).splitlines()[0]}") from None
-        self._remote = {fn: ray.remote(fn) for fn in (write_shard, write_piece, assemble_shard)}
+        self._remote = {write_shard: ray.remote(write_shard)}
         self._job = ray.put(job)
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -680,7 +580,8 @@ def _verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
                                       "pass --overwrite to convert again")
         srcs = sources[sh["source"]: sh["source"] + sh["num_sources"]]
         inputs = [InputFile(path=s["path"], bytes=s["bytes"], crc32c=s["crc32c"], records=s["records"],
-                            skipped_records=s["skipped_records"], payload_format=s["format"]) for s in srcs]
+                            skipped_records=s["skipped_records"], payload_format=s["format"],
+                            span=tuple(s["span"]) if "span" in s else None) for s in srcs]
         first = inputs[0]
         results.append(SourceResult(
             path=first.path, bytes=sum(f.bytes for f in inputs), crc32c=first.crc32c if len(inputs) == 1 else "",
@@ -688,7 +589,7 @@ def _verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
             scenarios=sh["scenarios"], samples=sh["samples"], skipped_targets=sh["skipped_targets"],
             shard=sh["file"], shard_bytes=sh["bytes"], shard_crc32c=sh["crc32c"], tracks_file=sh["tracks_file"],
             tracks_bytes=sh["tracks_bytes"], tracks_crc32c=sh["tracks_crc32c"], payload_format=first.payload_format,
-            inputs=inputs if sh["num_sources"] > 1 or manifest.get("grouped") else []))
+            inputs=inputs if sh["num_sources"] > 1 or manifest.get("grouped") else [], span=first.span))
     return results
 
 
@@ -709,29 +610,29 @@ def _kept_shards(staging: Path, tasks: Sequence[ShardTask]) -> dict[int, SourceR
     return kept
 
 
-def _plan_pieces(job: Job, todo: Sequence[ShardTask], workers: int,
-                 pieces_per_shard: int | None) -> dict[int, list[Piece]]:
-    """Pieces of the shards to be cut (a shard absent here is one task). Cutting pays off only when there are
-    fewer shards than about 4 per worker (idle workers at the end of the run otherwise)."""
-    if pieces_per_shard is None:
-        if workers <= 1 or len(todo) >= 4 * workers:
-            return {}
-        pieces_per_shard = math.ceil(4 * workers / len(todo))
-    if pieces_per_shard <= 1:
-        return {}
-    plan: dict[int, list[Piece]] = {}
-    splitter = getattr(job.reader, "spans", None)
-    for task in todo:
-        if len(task.files) == 1:
-            spans = splitter(as_input(task.files[0]), pieces_per_shard) if splitter is not None else None
+def plan_tasks(files: Sequence[Any], fmt: str, reader: SceneReader,
+               group: Callable[[list[Path]], list[list[Path]]] | None, records_per_shard: int | None,
+               ) -> list[ShardTask]:
+    """The shards: one per input file, or per group of files, or per run of at most `records_per_shard`
+    records of a file (files whose framing is not clean stay whole). A function of the inputs and options."""
+    if group is not None:
+        groups: list[tuple[list[Any], Span | None]] = [(g, None) for g in group(list(files))]
+    elif records_per_shard:
+        splitter = getattr(reader, "spans", None)
+        if splitter is None:
+            raise ConversionError("records per shard: this dataset's files cannot be cut (use its files per shard)")
+        groups = []
+        for f in files:
+            spans = splitter(f, records_per_shard)
             if spans and len(spans) > 1:
-                plan[task.index] = [Piece(task.index, i, ((task.files[0], s),)) for i, s in enumerate(spans)]
-        else:
-            k = min(pieces_per_shard, len(task.files))
-            cuts = [round(i * len(task.files) / k) for i in range(k + 1)]
-            plan[task.index] = [Piece(task.index, i, tuple((f, None) for f in task.files[a:b]))
-                                for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True))]
-    return plan
+                groups.extend(([f], span) for span in spans)
+            else:
+                groups.append(([f], None))
+    else:
+        groups = [([f], None) for f in files]
+    n = len(groups)
+    return [ShardTask(i, shard_name(i, n, fmt), tracks_name(shard_name(i, n, fmt)), tuple(str(f) for f in g), span)
+            for i, (g, span) in enumerate(groups)]
 
 
 def convert(
@@ -751,14 +652,14 @@ def convert(
     executor: str = "local",
     address: str | None = None,
     resume: bool = False,
-    pieces_per_shard: int | None = None,
+    records_per_shard: int | None = None,
 ) -> ConversionSummary:
     """Convert input files to a shard folder. `progress(bytes_done, scenarios_done)` is called as work finishes.
 
     `group` (optional) splits the sorted input files into the files of each shard (e.g. `chunk_files`);
     by default every input file is its own shard. `workers` processes (or Ray tasks with `executor="ray"`,
-    on the cluster at `address` if given) convert shards in parallel; `pieces_per_shard` forces cutting
-    shards into pieces (by default only when there are few shards per worker). `resume` continues an
+    on the cluster at `address` if given) convert shards in parallel; `records_per_shard` cuts large files
+    into shards of at most that many records (readers with `spans`: WOMD). `resume` continues an
     interrupted run of the same inputs and options. The output never depends on workers or executor.
     """
     if fmt not in FORMATS:
@@ -767,15 +668,15 @@ def convert(
         raise ConversionError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
     if workers < 1:
         raise ConversionError(f"workers must be >= 1, not {workers}")
-    extra = extra_manifest or {}
+    if records_per_shard is not None and records_per_shard < 0:
+        raise ConversionError(f"records per shard must be >= 1 (or 0: whole files), not {records_per_shard}")
+    extra = {**(extra_manifest or {}), **({"records_per_shard": records_per_shard} if records_per_shard else {})}
     files = expand_inputs(inputs, patterns)
     if group is not None and any(is_url(f) for f in files):
         raise ConversionError(f"{next(f for f in files if is_url(f))}: URL inputs are read for WOMD TFRecords; "
                               f"copy or mount {dataset} data on a local or shared file system")
-    groups = group(files) if group is not None else [[f] for f in files]
-    tasks = [ShardTask(i, shard_name(i, len(groups), fmt), tracks_name(shard_name(i, len(groups), fmt)),
-                       tuple(str(f) for f in g)) for i, g in enumerate(groups)]
-    fp = fingerprint(dataset, fmt, config, extra, groups)
+    tasks = plan_tasks(files, fmt, reader, group, records_per_shard)
+    fp = fingerprint(dataset, fmt, config, extra, tasks)
     out = Path(out_dir)
     t0 = time.perf_counter()
     summary = ConversionSummary(out_dir=str(out), dataset=dataset, format=fmt, workers=workers, executor=executor)
@@ -801,8 +702,7 @@ def convert(
             for stale in _staging_dirs(out):
                 if stale != continue_from:
                     shutil.rmtree(stale)  # only reached with --overwrite
-            for sub in (_DONE, _PIECES):
-                (staging / sub).mkdir(parents=True, exist_ok=True)
+            (staging / _DONE).mkdir(parents=True, exist_ok=True)
             for tmp in staging.rglob(".*.tmp-*"):
                 tmp.unlink()  # what a killed run was writing
             kept = _kept_shards(staging, tasks) if continue_from is not None else {}
@@ -811,7 +711,7 @@ def convert(
                       grouped=group is not None)
             todo = [t for t in tasks if t.index not in kept]
             try:
-                results = _run(job, todo, workers, executor, address, pieces_per_shard, progress,
+                results = _run(job, todo, workers, executor, address, progress,
                                sum(r.bytes for r in kept.values()), sum(r.scenarios for r in kept.values()))
             except KeyboardInterrupt:
                 keep_staging = True  # finished shards stay for --resume
@@ -830,8 +730,8 @@ def convert(
 
 
 def _run(job: Job, todo: list[ShardTask], workers: int, executor: str, address: str | None,
-         pieces_per_shard: int | None, progress: Callable[[int, int], None] | None, base_bytes: int,
-         base_scenarios: int) -> dict[int, SourceResult]:
+         progress: Callable[[int, int], None] | None, base_bytes: int, base_scenarios: int,
+         ) -> dict[int, SourceResult]:
     """Run the shard tasks; returns their results by shard index."""
     lock = threading.Lock()
     per_task: dict[str, tuple[int, int]] = {}
@@ -845,36 +745,23 @@ def _run(job: Job, todo: list[ShardTask], workers: int, executor: str, address: 
             progress(b, s)
 
     results: dict[int, SourceResult] = {}
-    if executor == "local" and workers == 1 and not pieces_per_shard:
+    if executor == "local" and workers == 1:
         for task in todo:  # in this process, in order
             results[task.index] = write_shard(job, task, on_progress)
         return results
-    pieces = _plan_pieces(job, todo, workers, pieces_per_shard)
     ex: Any = (_RayExecutor(workers, address, job) if executor == "ray" else _ProcessExecutor(workers, on_progress))
-    pending: dict[Any, tuple[str, ShardTask]] = {}
-    finished_pieces: dict[int, list[PieceResult]] = {}
+    pending: dict[Any, ShardTask] = {}
     abort = True
     try:
         for task in todo:
-            if task.index in pieces:
-                for piece in pieces[task.index]:
-                    pending[ex.submit(write_piece, job, task, piece)] = ("piece", task)
-            else:
-                pending[ex.submit(write_shard, job, task)] = ("shard", task)
+            pending[ex.submit(write_shard, job, task)] = task
         while pending:
             for handle in ex.wait(list(pending)):
-                kind, task = pending.pop(handle)
+                task = pending.pop(handle)
                 r = ex.result(handle)
-                if executor == "ray" and (kind == "piece" or task.index not in pieces):  # Ray tasks report once
-                    key = f"{task.name}#{r.index}" if kind == "piece" else task.name
-                    on_progress(key, sum(i.bytes for i in r.inputs) if kind == "piece" else r.bytes, r.scenarios)
-                if kind == "piece":
-                    finished_pieces.setdefault(task.index, []).append(r)
-                    if len(finished_pieces[task.index]) == len(pieces[task.index]):
-                        pending[ex.submit(assemble_shard, job, task, finished_pieces.pop(task.index))] = \
-                            ("shard", task)
-                else:
-                    results[task.index] = r
+                if executor == "ray":  # Ray tasks report once, when done
+                    on_progress(task.name, r.bytes, r.scenarios)
+                results[task.index] = r
         assert set(results) == {t.index for t in todo}
         abort = False
     finally:
@@ -917,7 +804,8 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
         "config": config.to_dict(),
         "columns": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in columns(config).items()},
         "sources": [{"path": s.path, "bytes": s.bytes, "crc32c": s.crc32c, "records": s.records,
-                     "skipped_records": s.skipped_records, "format": s.payload_format} for s in files],
+                     "skipped_records": s.skipped_records, "format": s.payload_format,
+                     **({"span": list(s.span)} if s.span is not None else {})} for s in files],
         "shards": [{"file": s.shard, "source": first_source[i], "num_sources": len(s.inputs) or 1,
                     "scenarios": s.scenarios, "samples": s.samples,
                     "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,

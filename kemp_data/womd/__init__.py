@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -30,12 +31,14 @@ class WomdReader:
                                   span=span):
             yield rec.scene
 
-    def spans(self, path: Path, pieces: int) -> list[Span] | None:
-        """Cut the file into about `pieces` record spans; None when its framing is not clean (read it whole)."""
+    def spans(self, path: Path, max_records: int) -> list[Span] | None:
+        """Cut the file into consecutive record spans of at most `max_records` records (of nearly equal
+        counts), found by reading only the record headers; None when its framing is not clean (the file is
+        then read whole, where the reader's own error handling applies)."""
         offsets = index_tfrecord(path)
-        if not offsets or len(offsets) < 2:
+        if not offsets:
             return None
-        return split_spans(offsets, input_size(path), pieces)
+        return split_spans(offsets, input_size(path), math.ceil(len(offsets) / max_records))
 
 
 def convert_womd(
@@ -52,17 +55,18 @@ def convert_womd(
     executor: str = "local",
     address: str | None = None,
     resume: bool = False,
-    pieces_per_shard: int | None = None,
+    records_per_shard: int | None = None,
 ) -> ConversionSummary:
     """Convert WOMD Scenario TFRecord files (or folders of them) to an agent-centric shard folder.
 
-    `workers`, `executor`, `address`, `resume`, `pieces_per_shard`: see `kemp_data.pipeline.convert`.
+    `workers`, `executor`, `address`, `resume`, `records_per_shard` (cut files into shards of at most that
+    many records; 0 or None: one shard per file): see `kemp_data.pipeline.convert`.
     """
     config = config or VectorizeConfig.for_dataset("womd")
     return convert(inputs, out_dir, dataset="womd", reader=WomdReader(decoder, skip_corrupt), patterns=PATTERNS,
                    config=config, fmt=fmt, overwrite=overwrite, progress=progress,
                    extra_manifest={"decoder": decoder}, workers=workers, executor=executor, address=address,
-                   resume=resume, pieces_per_shard=pieces_per_shard)
+                   resume=resume, records_per_shard=records_per_shard or None)
 
 
 __all__ = ["PATTERNS", "WomdFormatError", "WomdReader", "convert_womd", "decode_scenario", "read_womd_file"]

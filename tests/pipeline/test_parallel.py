@@ -1,16 +1,19 @@
-"""Parallel conversion: any number of workers, pieces of shards, and Ray give the bytes of a one-worker run."""
+"""Parallel conversion: any number of workers, and Ray, give the bytes of a one-worker run; large files cut
+into shards of record spans hold the same samples as whole-file shards."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from folders import same_folder
 
 from kemp_data.io.crc import combine_hex, crc32c_combine
 from kemp_data.io.tfrecord import encode_record, index_tfrecord, split_spans
 from kemp_data.pipeline import ConversionError
+from kemp_data.shards.reader import read_all
 from kemp_data.womd import WomdReader, convert_womd
 from kemp_data.womd.synthetic import make_scenario
 
@@ -42,34 +45,59 @@ def serial(womd_inputs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.mark.parametrize("workers,pieces", [(2, None), (2, 4), (1, 3)], ids=["2-workers", "2-workers-pieces",
-                                                                              "pieces-only"])
-def test_workers_and_pieces_give_the_serial_bytes(womd_inputs: Path, serial: Path, tmp_path: Path, workers: int,
-                                                  pieces: int | None) -> None:
+@pytest.fixture(scope="module")
+def serial_cut(womd_inputs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("serial-cut") / "out"
+    convert_womd([womd_inputs], out, skip_corrupt=True, records_per_shard=2)
+    return out
+
+
+@pytest.mark.parametrize("records_per_shard", [None, 2], ids=["whole-files", "2-records-per-shard"])
+def test_workers_give_the_serial_bytes(womd_inputs: Path, serial: Path, serial_cut: Path, tmp_path: Path,
+                                       records_per_shard: int | None) -> None:
     seen: list[tuple[int, int]] = []
-    summary = convert_womd([womd_inputs], tmp_path / "out", skip_corrupt=True, workers=workers,
-                           pieces_per_shard=pieces, progress=lambda b, s: seen.append((b, s)))
-    same_folder(serial, tmp_path / "out")
+    summary = convert_womd([womd_inputs], tmp_path / "out", skip_corrupt=True, workers=2,
+                           records_per_shard=records_per_shard, progress=lambda b, s: seen.append((b, s)))
+    same_folder(serial if records_per_shard is None else serial_cut, tmp_path / "out")
     assert summary.skipped_records == 1 and summary.scenarios == 15
-    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
-    assert manifest["totals"]["scenarios"] == 15
     # Progress across workers ends at the totals.
     assert seen and max(s for _, s in seen) == 15
     assert max(b for b, _ in seen) == sum(p.stat().st_size for p in womd_inputs.iterdir())
 
 
-def test_pieces_split_files_and_combine_their_crcs(womd_inputs: Path, serial: Path) -> None:
+def test_records_per_shard_cuts_files_into_spans(womd_inputs: Path, serial: Path, serial_cut: Path) -> None:
+    whole, cut = (json.loads((d / "manifest.json").read_text()) for d in (serial, serial_cut))
+    # files of 3, 1, 6, 2, 4 records -> 2 + 1 + 3 + 1 + 2 shards
+    assert len(whole["shards"]) == 5 and len(cut["shards"]) == 9 and cut["records_per_shard"] == 2
+    assert [s["records"] + s["skipped_records"] for s in cut["sources"]] == [2, 1, 1, 2, 2, 2, 2, 2, 2]
+    # The same samples in the same order: shards of spans concatenate to the shards of whole files.
+    a, b = read_all(serial), read_all(serial_cut)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # Each span records its bytes and CRC; together they give the whole file's CRC-32C.
+    for i, path in enumerate(sorted(womd_inputs.iterdir())):
+        spans = [s for s in cut["sources"] if s["path"] == str(path)]
+        if len(spans) == 1:  # a file of at most 2 records is not cut
+            assert "span" not in spans[0] and spans[0] == whole["sources"][i]
+            continue
+        assert spans[0]["span"][0] == 0 and spans[-1]["span"][1] == path.stat().st_size
+        for s in spans:
+            assert s["crc32c"] == _crc(path, *s["span"]) and s["bytes"] == s["span"][1] - s["span"][0]
+        assert combine_hex([(s["crc32c"], s["bytes"]) for s in spans]) == whole["sources"][i]["crc32c"]
+    assert "span" not in whole["sources"][0]
+
+
+def test_spans_of_a_file(womd_inputs: Path) -> None:
     path = sorted(womd_inputs.iterdir())[2]  # 6 records
     offsets = index_tfrecord(path)
     assert offsets is not None and len(offsets) == 6 and offsets[0] == 0
     spans = WomdReader().spans(path, 4)
-    assert spans is not None and len(spans) == 4 and sum(s.records for s in spans) == 6
-    assert {s.records for s in spans} == {1, 2}
-    assert spans[0].start == 0 and spans[-1].end == path.stat().st_size
-    assert all(a.end == b.start for a, b in zip(spans[:-1], spans[1:], strict=False))
-    manifest = json.loads((serial / "manifest.json").read_text())
-    assert manifest["sources"][2]["crc32c"] == combine_hex([(_crc(path, s.start, s.end), s.end - s.start)
-                                                            for s in spans])
+    assert spans is not None and [s.records for s in spans] == [3, 3] and spans[1].first_record == 3
+    assert spans[0].start == 0 and spans[0].end == spans[1].start == offsets[3]
+    assert spans[-1].end == path.stat().st_size
+    assert [s.records for s in WomdReader().spans(path, 1)] == [1] * 6
+    assert len(WomdReader().spans(path, 100)) == 1
 
 
 def _crc(path: Path, a: int, b: int) -> str:
@@ -94,16 +122,15 @@ def test_unclean_framing_is_not_split(tmp_path: Path) -> None:
     records = [encode_record(b"x" * 50) for _ in range(4)]
     path.write_bytes(b"".join(records)[:-3])  # truncated
     assert index_tfrecord(path) is None and WomdReader().spans(path, 2) is None
-    assert split_spans([0, 10, 20], 30, 5)[-1].end == 30  # more pieces than records: one per record
+    assert split_spans([0, 10, 20], 30, 5)[-1].end == 30  # more spans asked than records: one per record
 
 
-def test_grouped_datasets_split_into_runs_of_files(tmp_path: Path) -> None:
+def test_grouped_datasets_on_workers(tmp_path: Path) -> None:
     from kemp_data.av2 import convert_av2
     from kemp_data.av2.synthetic import write_synthetic_split
 
     write_synthetic_split(tmp_path / "val", 7, seed=3)
     convert_av2([tmp_path / "val"], tmp_path / "a", per_shard=4)  # shards of 4 and 3 scenarios
-    # 2 shards < 4 per worker: each is cut into runs of its files, assembled in order
     convert_av2([tmp_path / "val"], tmp_path / "b", per_shard=4, workers=2)
     same_folder(tmp_path / "a", tmp_path / "b")
     manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
@@ -121,14 +148,16 @@ def test_invalid_worker_options(womd_inputs: Path, tmp_path: Path) -> None:
         convert_womd([womd_inputs], tmp_path / "o", workers=0)
     with pytest.raises(ConversionError, match="unknown executor 'dask'"):
         convert_womd([womd_inputs], tmp_path / "o", executor="dask")
+    with pytest.raises(ConversionError, match="records per shard must be >= 1"):
+        convert_womd([womd_inputs], tmp_path / "o", records_per_shard=-1)
     assert not (tmp_path / "o").exists()
 
 
-def test_ray_executor_on_a_local_instance(womd_inputs: Path, serial: Path, tmp_path: Path) -> None:
+def test_ray_executor_on_a_local_instance(womd_inputs: Path, serial_cut: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'kemp[ray]'); the CI installs it")
     summary = convert_womd([womd_inputs], tmp_path / "out", skip_corrupt=True, workers=2, executor="ray",
-                           pieces_per_shard=2)
-    same_folder(serial, tmp_path / "out")
+                           records_per_shard=2)
+    same_folder(serial_cut, tmp_path / "out")
     assert summary.executor == "ray" and "on Ray" in summary.describe()
     # an error in a Ray task comes back as the library's own one-line error
     with pytest.raises(Exception, match=r"s\.tfrecord-00002-of-00005: bad payload CRC"):

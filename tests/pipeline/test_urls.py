@@ -34,14 +34,22 @@ def _shards_equal(a: Path, b: Path) -> dict:
     return mb
 
 
-@pytest.mark.parametrize("workers,pieces", [(1, None), (2, 2)])
-def test_file_urls_folder_and_glob(local: Path, tmp_path: Path, workers: int, pieces: int | None) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_file_urls_folder_and_glob(local: Path, tmp_path: Path, workers: int) -> None:
     url = f"file://{FIXTURES}"
-    convert_womd([url], tmp_path / "a", workers=workers, pieces_per_shard=pieces)
+    convert_womd([url], tmp_path / "a", workers=workers)
     mb = _shards_equal(local, tmp_path / "a")
     assert all(s["path"].startswith("file://") for s in mb["sources"])
-    convert_womd([f"{url}/synthetic.tfrecord-*"], tmp_path / "b", workers=workers, pieces_per_shard=pieces)
+    convert_womd([f"{url}/synthetic.tfrecord-*"], tmp_path / "b", workers=workers)
     _shards_equal(local, tmp_path / "b")
+
+
+def test_url_files_cut_into_spans(tmp_path: Path) -> None:
+    local_cut = tmp_path / "local"
+    convert_womd([FIXTURES], local_cut, records_per_shard=1)
+    convert_womd([f"file://{FIXTURES}"], tmp_path / "url", records_per_shard=1, workers=2)
+    mb = _shards_equal(local_cut, tmp_path / "url")
+    assert len(mb["shards"]) == 4 and all("span" in s for s in mb["sources"])
 
 
 def test_memory_file_system(local: Path, tmp_path: Path) -> None:
