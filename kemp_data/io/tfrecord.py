@@ -101,17 +101,21 @@ class _ChecksumStream:
         del self._buf[: self._start]  # compact only when more bytes are needed
         self._start = 0
         while len(self._buf) < n and not self._eof:
-            want = min(max(_READ_AHEAD, n - len(self._buf)), _MAX_READ)
-            if self._left is not None:
-                want = min(want, self._left)
-            chunk = self._f.read(want) if want > 0 else b""
+            chunk = self._read(max(_READ_AHEAD, n - len(self._buf)))
             if not chunk:
-                self._eof = True
                 break
-            if self._left is not None:
-                self._left -= len(chunk)
             self._crc = google_crc32c.extend(self._crc, chunk)
             self._buf += chunk
+
+    def _read(self, want: int) -> bytes:
+        """At most `want` (and at most _MAX_READ) bytes from the file, within the stream's end; b"" at the end."""
+        want = min(want, _MAX_READ) if self._left is None else min(want, _MAX_READ, self._left)
+        chunk = self._f.read(want) if want > 0 else b""
+        if not chunk:
+            self._eof = True
+        elif self._left is not None:
+            self._left -= len(chunk)
+        return chunk
 
     def peek(self, n: int) -> bytes:
         self._fill(n)
@@ -132,15 +136,9 @@ class _ChecksumStream:
         self._start = 0
         need = n - have
         while need > 0 and not self._eof:
-            want = min(need, _MAX_READ)
-            if self._left is not None:
-                want = min(want, self._left)
-            chunk = self._f.read(want) if want > 0 else b""
+            chunk = self._read(need)
             if not chunk:
-                self._eof = True
                 break
-            if self._left is not None:
-                self._left -= len(chunk)
             # One CRC pass per chunk serves both the record's check and the file's CRC (combined in).
             chunk_crc = google_crc32c.value(chunk)
             self._crc = crc32c_combine(self._crc, chunk_crc, len(chunk))
