@@ -393,7 +393,8 @@ class _ProcessExecutor:
         # imports the pipeline once so that each worker starts warm.
         ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
         if ctx.get_start_method() == "forkserver":
-            ctx.set_forkserver_preload(["kemp_data.pipeline", "kemp_data.womd", "kemp_data.av1", "kemp_data.av2"])
+            ctx.set_forkserver_preload(["kemp_data.pipeline", "kemp_data.womd", "kemp_data.av1", "kemp_data.av2",
+                                        "kemp_data._warmup"])
         self._queue = ctx.Queue()
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                          initargs=(self._queue,))
