@@ -10,9 +10,10 @@ process (the per-core cost; wall time is shown too, but other processes on the m
     row also gives its throughput as a multiple of this one ("x parse")
   - kemp numba decode: wire bytes -> Scene arrays (MB/s, scenarios/s), and -> validated Scene
   - naive extraction: protobuf parse + per-field attribute access into lists, as MTR/ScenarioNet do
-  - end to end: kemp-preprocess (numba decoder, and protobuf decoder), scenarios/s and samples/s
+  - end to end: kemp-preprocess (numba decoder with Parquet shards and with `--format arrow`, interleaved; the
+    protobuf decoder), scenarios/s and samples/s
   - where the end-to-end time goes, per scenario (framing, decode, Scene, vectorize, shard, tracks table)
-  - bytes on disk per sample, shard bytes / raw TFRecord bytes
+  - bytes on disk per sample, shard bytes / raw TFRecord bytes (Parquet and Arrow shards, tracks included)
   - peak RSS of a conversion of 1, 2 and 4 files in a fresh process (memory flat in the number of files)
   - the load average at the start and end of the timed part (other processes share the cores)
 """
@@ -207,18 +208,27 @@ def main() -> int:
     out = tmp / "shards"
     convert_womd(files[:1], tmp / "warmup", overwrite=True)  # load the numba caches outside the timings
     results = {}
-    for decoder, repeat in (("numba", 3), ("protobuf", 1)):
-        wall, cpu = float("inf"), float("inf")
-        for _ in range(repeat):
-            t, c = time.perf_counter(), time.process_time()
-            summary = convert_womd(files, out, overwrite=True, decoder=decoder)
-            wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
-            if decoder == "numba":  # the yardstick again, right after: a fair ratio under changing load
-                parse_cpu = _timeit(fast["protobuf parse (upb), no field access"], repeat=1)[1]
-                parse_rate = max(parse_rate, n / parse_cpu)
-        results[decoder] = summary
-        row(f"end to end, kemp-preprocess --decoder {decoder}", (wall, cpu),
-            extra=f"{summary.samples / cpu:.0f} samples per CPU-s")
+    # (decoder, shard format): the numba decoder with the default Parquet shards and with --format arrow, timed
+    # in interleaved rounds (same data, same load), then the protobuf decoder once.
+    variants = {("numba", "parquet"): "end to end, kemp-preprocess --decoder numba",
+                ("numba", "arrow"): "end to end, kemp-preprocess --format arrow",
+                ("protobuf", "parquet"): "end to end, kemp-preprocess --decoder protobuf"}
+    timing = {v: (float("inf"), float("inf")) for v in variants}
+    for rounds in ([[("numba", "parquet"), ("numba", "arrow")]] * 3, [[("protobuf", "parquet")]]):
+        for variant_round in rounds:
+            for decoder, fmt in variant_round:
+                t, c = time.perf_counter(), time.process_time()
+                summary = convert_womd(files, out, overwrite=True, decoder=decoder, fmt=fmt)
+                wall, cpu = time.perf_counter() - t, time.process_time() - c
+                best_wall, best_cpu = timing[(decoder, fmt)]
+                timing[(decoder, fmt)] = (min(best_wall, wall), min(best_cpu, cpu))
+                results[(decoder, fmt)] = summary
+                if decoder == "numba":  # the yardstick again, right after: a fair ratio under changing load
+                    parse_cpu = _timeit(fast["protobuf parse (upb), no field access"], repeat=1)[1]
+                    parse_rate = max(parse_rate, n / parse_cpu)
+    for variant, name in variants.items():
+        wall, cpu = timing[variant]
+        row(name, (wall, cpu), extra=f"{results[variant].samples / cpu:.0f} samples per CPU-s")
     breakdown = _breakdown(files, tmp / "breakdown", repeat=3)
     load_end = os.getloadavg()
     parse_row = rows[1]  # its best CPU time over all rounds, those between the end-to-end runs included
@@ -226,9 +236,13 @@ def main() -> int:
     parse_row["MB_per_cpu_s"], parse_row["scenarios_per_cpu_s"] = mb * parse_rate / n, parse_rate
     for r in rows:
         r["x_parse"] = r["scenarios_per_cpu_s"] / parse_rate
-    s = results["numba"]
-    size = {"raw_tfrecord_bytes": raw_bytes, "shard_bytes": s.bytes_written, "samples": s.samples,
-            "bytes_per_sample": s.bytes_written / max(1, s.samples), "shard_to_raw": s.bytes_written / raw_bytes}
+    sizes = {}
+    for fmt in ("parquet", "arrow"):
+        s = results[("numba", fmt)]
+        sizes[fmt] = {"raw_tfrecord_bytes": raw_bytes, "shard_bytes": s.bytes_written, "samples": s.samples,
+                      "bytes_per_sample": s.bytes_written / max(1, s.samples),
+                      "shard_to_raw": s.bytes_written / raw_bytes}
+    size = sizes["parquet"]
 
     mem = []
     for k in (1, 2, 4):
@@ -263,13 +277,16 @@ def main() -> int:
           f"{dec['x_parse']:.2f} (throughput ratios, per CPU-second)")
     print("where the end-to-end CPU time goes, ms per scenario (pipeline order, best of 3): "
           + ", ".join(f"{k} {v:.2f}" for k, v in breakdown.items()))
-    print(f"\nshards: {size['shard_bytes']:,} bytes for {size['samples']} samples = "
-          f"{size['bytes_per_sample'] / 1e3:.1f} kB/sample; shard/raw = {size['shard_to_raw']:.3f}")
+    print()
+    for fmt, sz in sizes.items():
+        print(f"shards ({fmt} + tracks tables): {sz['shard_bytes']:,} bytes for {sz['samples']} samples = "
+              f"{sz['bytes_per_sample'] / 1e3:.1f} kB/sample; shard/raw = {sz['shard_to_raw']:.3f}")
     print("peak RSS of a fresh conversion process:")
     for m in mem:
         print(f"  {m['files']} file(s): {m['peak_rss_mb']:.0f} MB ({m['seconds']:.1f} s)")
     if args.json:
         args.json.write_text(json.dumps({"info": info, "rows": rows, "size": size, "memory": mem,
+                                         "sizes": sizes,
                                          "breakdown_ms_per_scenario": breakdown}, indent=2))
     shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -42,8 +42,10 @@ def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
         click.option("--break-distance", default=1.0, show_default=True,
                      help="Split map features where consecutive points are farther apart (m)."),
         click.option("--max-signals", default=16, show_default=True, help="Nearest signalized lanes per sample."),
-        click.option("--format", "fmt", type=click.Choice(["parquet", "npz"]), default="parquet",
-                     show_default=True, help="Shard file format."),
+        click.option("--format", "fmt", type=click.Choice(["parquet", "npz", "arrow"]), default="parquet",
+                     show_default=True,
+                     help="Shard file format: parquet, npz, or arrow (Arrow IPC / Feather v2, zstd: the fastest "
+                          "to write, memory-mappable)."),
         click.option("--overwrite", is_flag=True, help="Replace an existing shard folder."),
         click.option("--skip-corrupt", is_flag=True,
                      help="Skip corrupt or truncated records (and report how many) instead of stopping."),

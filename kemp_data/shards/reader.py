@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, shape_of
@@ -63,6 +64,75 @@ def _arrow_to_numpy(batch: pa.RecordBatch | pa.Table, schema: pa.Schema) -> dict
     return out
 
 
+_ARROW_MAGIC = b"ARROW1"
+
+
+def _arrow_error(path: Path, exc: BaseException) -> ShardError:
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return ShardError(f"{path}: not a readable Arrow IPC shard file (corrupt or truncated?): {first}")
+
+
+def _check_schema_metadata(path: Path, schema: pa.Schema) -> None:
+    """The file's own schema metadata names this kemp's schema and version (a file of another program or
+    version is refused, as its manifest would be)."""
+    meta = schema.metadata or {}
+    name = meta.get(b"kemp_schema", b"").decode(errors="replace") or None
+    version = meta.get(b"kemp_schema_version", b"").decode(errors="replace") or None
+    if name != SCHEMA_NAME or version != str(SCHEMA_VERSION):
+        raise ShardError(f"{path}: schema {name!r} version {version!r}, this kemp reads {SCHEMA_NAME!r} version "
+                         f"{SCHEMA_VERSION}")
+
+
+def _iter_arrow_file(path: Path, batch_size: int,
+                     columns: Sequence[str] | None) -> Iterator[dict[str, np.ndarray]]:
+    """Batches of exactly `batch_size` rows (the last one shorter) of an Arrow IPC shard, memory-mapped and read
+    one record batch at a time; `columns` in the order given, names the file lacks skipped (as Parquet does)."""
+    try:
+        source = pa.memory_map(str(path))
+    except (OSError, pa.ArrowException) as exc:
+        raise _arrow_error(path, exc) from exc
+    try:
+        try:
+            # pyarrow checks only the magic at the end of the file; check the one at the start too.
+            if source.size() < len(_ARROW_MAGIC) or source.read_at(len(_ARROW_MAGIC), 0) != _ARROW_MAGIC:
+                raise ShardError(f"{path}: not a readable Arrow IPC shard file (corrupt or truncated?): "
+                                 f"no {_ARROW_MAGIC.decode()} magic at the start")
+            schema = ipc.open_file(source).schema
+        except (OSError, pa.ArrowException) as exc:
+            raise _arrow_error(path, exc) from exc
+        _check_schema_metadata(path, schema)
+        names = None
+        options = None
+        if columns:
+            names = [n for n in dict.fromkeys(columns) if schema.get_field_index(n) >= 0]
+            # Only the wanted columns' buffers are read (and decompressed).
+            options = ipc.IpcReadOptions(included_fields=sorted(schema.get_field_index(n) for n in names))
+        try:
+            reader = ipc.open_file(source, options=options)
+        except (OSError, pa.ArrowException) as exc:
+            raise _arrow_error(path, exc) from exc
+        pending: list[pa.RecordBatch] = []
+        rows = 0
+        for i in range(reader.num_record_batches):
+            try:
+                batch = reader.get_batch(i)
+                batch.validate()
+            except (OSError, pa.ArrowException) as exc:
+                raise _arrow_error(path, exc) from exc
+            if names is not None:
+                batch = batch.select(names)
+            pending.append(batch)
+            rows += batch.num_rows
+            while rows >= batch_size:
+                table = pa.Table.from_batches(pending)
+                yield _arrow_to_numpy(table.slice(0, batch_size), schema)
+                pending, rows = table.slice(batch_size).to_batches(), rows - batch_size
+        if rows:
+            yield _arrow_to_numpy(pa.Table.from_batches(pending), schema)
+    finally:
+        source.close()  # buffers still in use keep their part of the mapping alive
+
+
 def iter_batches(
     folder: str | os.PathLike[str],
     batch_size: int = 256,
@@ -72,10 +142,11 @@ def iter_batches(
 ) -> Iterator[dict[str, np.ndarray]]:
     """Yield dicts of numpy arrays (leading axis: samples, at most `batch_size`) from a shard folder.
 
-    Reads one row group at a time (Parquet) or one shard at a time (NPZ), so memory stays bounded by the
-    batch and row-group size. `columns` selects a subset. String columns come back as object arrays.
-    `shards` reads only those shards (indices into the manifest's list, in the order given), so that
-    several readers (data-loader workers) can split a folder between them.
+    Reads one row group at a time (Parquet), one record batch at a time from a memory-mapped file (Arrow IPC)
+    or one shard at a time (NPZ), so memory stays bounded by the batch and row-group size. `columns` selects a
+    subset. String columns come back as object arrays. `shards` reads only those shards (indices into the
+    manifest's list, in the order given), so that several readers (data-loader workers) can split a folder
+    between them.
     """
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
@@ -91,6 +162,8 @@ def iter_batches(
             schema = pf.schema_arrow
             for batch in pf.iter_batches(batch_size=batch_size, columns=list(columns) if columns else None):
                 yield _arrow_to_numpy(batch, schema)
+        elif path.suffix == ".arrow":
+            yield from _iter_arrow_file(path, batch_size, columns)
         elif path.suffix == ".npz":
             with np.load(path, allow_pickle=False) as z:
                 names = list(columns) if columns else [n for n in z.files]

@@ -1,5 +1,6 @@
-"""Shard writers: Parquet (default: fixed-size list columns, zstd) and NPZ, written under a temporary name
-and renamed only when complete, so a crash never leaves a file that looks done."""
+"""Shard writers: Parquet (default: fixed-size list columns, zstd), Arrow IPC files (the same schema, zstd
+buffer compression; memory-mappable) and NPZ, written under a temporary name and renamed only when complete,
+so a crash never leaves a file that looks done."""
 
 from __future__ import annotations
 
@@ -11,19 +12,24 @@ from pathlib import Path
 import google_crc32c
 import numpy as np
 import pyarrow as pa
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data.shards.schema import COLUMNS, arrow_schema, columns
 from kemp_data.vectorize.config import VectorizeConfig
 
-FORMATS = ("parquet", "npz")
-EXTENSION = {"parquet": ".parquet", "npz": ".npz"}
+FORMATS = ("parquet", "npz", "arrow")
+EXTENSION = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}
 
 
 # zstd level of the Parquet files (shards and tracks tables). -1, the first of zstd's fast levels, writes a
 # conversion ~10% faster than level 1 for ~4% more bytes (shards + tracks / raw: 0.230 instead of 0.221 on
 # bench/bench_womd_convert.py's data), far inside the 0.5 budget.
 ZSTD_LEVEL = -1
+
+# Buffer compression of the Arrow IPC shards: zstd at pyarrow's default level (bench/bench_womd_convert.py: +18%
+# scenarios per CPU-second end to end over Parquet shards, samples shards ~1% larger).
+ARROW_CODEC = "zstd"
 
 
 def shard_name(index: int, total: int, fmt: str) -> str:
@@ -113,7 +119,13 @@ class ShardWriter:
         self._pending_rows = 0
         self._npz_parts: dict[str, list[np.ndarray]] = {name: [] for name in COLUMNS}
         self._writer: pq.ParquetWriter | None = None
-        if fmt == "parquet":
+        self._ipc: ipc.RecordBatchFileWriter | None = None
+        if fmt == "arrow":
+            # IPC *file* format (Feather v2): a footer indexes the record batches, so readers can memory-map it
+            # and read any batch alone. No threads: one shard is one worker's job.
+            self._ipc = ipc.new_file(str(self._tmp), self.schema, options=ipc.IpcWriteOptions(
+                compression=pa.Codec(ARROW_CODEC), use_threads=False))
+        elif fmt == "parquet":
             self._writer = pq.ParquetWriter(
                 self._tmp, self.schema, compression="zstd", compression_level=compression_level,
                 use_dictionary=["scenario_id"], write_statistics=["scenario_id", "track_id"],
@@ -138,6 +150,12 @@ class ShardWriter:
         if self._pending and self._writer is not None:
             self._writer.write_table(pa.Table.from_batches(self._pending, self.schema),
                                      row_group_size=self._row_group_size)
+        elif self._pending and self._ipc is not None:
+            # The Parquet writer's grouping: what is pending, cut into runs of `row_group_size` rows (the last
+            # one shorter), one record batch each.
+            table = pa.Table.from_batches(self._pending, self.schema).combine_chunks()
+            for batch in table.to_batches(max_chunksize=self._row_group_size):
+                self._ipc.write_batch(batch)
         self._pending, self._pending_rows = [], 0
 
     def close(self) -> None:
@@ -146,16 +164,21 @@ class ShardWriter:
             self._flush()
             assert self._writer is not None
             self._writer.close()
+        elif self.fmt == "arrow":
+            self._flush()
+            assert self._ipc is not None
+            self._ipc.close()
         else:
             self._write_npz()
         os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
-        if self._writer is not None:
-            try:
-                self._writer.close()
-            except Exception:  # noqa: BLE001 - cleaning up after the real error
-                pass
+        for writer in (self._writer, self._ipc):
+            if writer is not None:
+                try:
+                    writer.close()
+                except Exception:  # noqa: BLE001 - cleaning up after the real error
+                    pass
         if self._tmp.exists():
             self._tmp.unlink()
 

@@ -90,6 +90,21 @@ def test_progress_bar_goes_to_stderr(tmp_path: Path, womd_fixture_files: list[Pa
     assert SUMMARY.search(result.stdout) and "converting" not in result.stdout
 
 
+def test_format_arrow(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    result = run("womd", *womd_fixture_files, "--out", tmp_path / "o", "--format", "arrow", "-q")
+    assert result.exit_code == 0, result.output
+    manifest = read_manifest(tmp_path / "o")
+    assert manifest["format"] == "arrow"
+    assert [s["file"] for s in manifest["shards"]] == ["part-00000-of-00002.arrow", "part-00001-of-00002.arrow"]
+    assert all((tmp_path / "o" / s["file"]).exists() for s in manifest["shards"])
+    parquet = run("womd", *womd_fixture_files, "--out", tmp_path / "p", "-q")
+    assert parquet.exit_code == 0
+    a, b = read_all(tmp_path / "o"), read_all(tmp_path / "p")
+    assert set(a) == set(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape and (a[k] == b[k]).all(), k
+
+
 def test_format_npz(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
     result = run("womd", *womd_fixture_files, "--out", tmp_path / "o", "--format", "npz", "-q")
     assert result.exit_code == 0

@@ -96,6 +96,23 @@ def test_npz_shards(tmp_path: Path, womd_fixture_files: list[Path], all_keys: li
     assert keys(epoch(ShardDataset([tmp_path / "npz"], 5, meta=True))) == all_keys
 
 
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_arrow_shards_give_the_parquet_batches(tmp_path: Path, womd_fixture_files: list[Path], womd_shards: Path,
+                                               shuffle: bool) -> None:
+    convert_womd(womd_fixture_files, tmp_path / "arrow", fmt="arrow")
+    kwargs = {"meta": True, "shuffle": shuffle, "seed": 3, "buffer_size": 4}
+    got = epoch(ShardDataset([tmp_path / "arrow"], 5, **kwargs), 1)
+    want = epoch(ShardDataset([womd_shards], 5, **kwargs), 1)
+    assert len(got) == len(want) > 1
+    for g, w in zip(got, want, strict=True):
+        assert set(g) == set(w)
+        for k in w:
+            if isinstance(w[k], torch.Tensor):
+                assert g[k].dtype == w[k].dtype and torch.equal(g[k], w[k]), k
+            else:
+                assert g[k].dtype == w[k].dtype and np.array_equal(g[k], w[k]), k
+
+
 @pytest.mark.parametrize(("dataset", "h", "f"), [("av1", 20, 30), ("av2", 50, 60)])
 def test_argoverse_horizons_come_from_the_manifest(tmp_path: Path, dataset: str, h: int, f: int) -> None:
     shards = argoverse_shards(tmp_path, dataset)

@@ -65,6 +65,18 @@ def test_workers_give_the_serial_bytes(womd_inputs: Path, serial: Path, serial_c
     assert max(b for b, _ in seen) == sum(p.stat().st_size for p in womd_inputs.iterdir())
 
 
+@pytest.mark.parametrize("records_per_shard", [None, 2], ids=["whole-files", "2-records-per-shard"])
+def test_workers_give_the_serial_bytes_in_arrow_format(womd_inputs: Path, tmp_path: Path,
+                                                       records_per_shard: int | None) -> None:
+    convert_womd([womd_inputs], tmp_path / "one", skip_corrupt=True, fmt="arrow", records_per_shard=records_per_shard)
+    convert_womd([womd_inputs], tmp_path / "two", skip_corrupt=True, fmt="arrow", workers=2,
+                 records_per_shard=records_per_shard)
+    parts = sorted((tmp_path / "two").glob("part-*"))
+    assert len(parts) >= 5 and {p.suffix for p in parts} == {".arrow"}
+    same_folder(tmp_path / "one", tmp_path / "two")
+    assert len(read_all(tmp_path / "two")["track_id"]) == len(read_all(tmp_path / "one")["track_id"]) > 0
+
+
 def test_records_per_shard_cuts_files_into_spans(womd_inputs: Path, serial: Path, serial_cut: Path) -> None:
     whole, cut = (json.loads((d / "manifest.json").read_text()) for d in (serial, serial_cut))
     # files of 3, 1, 6, 2, 4 records -> 2 + 1 + 3 + 1 + 2 shards

@@ -55,7 +55,7 @@ def cv_errors_from_scene(scene, config: VectorizeConfig) -> tuple[list[int], np.
     return ids, np.array(ades), np.array(fdes)
 
 
-@pytest.mark.parametrize("fmt", ["parquet", "npz"])
+@pytest.mark.parametrize("fmt", ["parquet", "npz", "arrow"])
 @pytest.mark.parametrize("batch_size", [1, 5, 64])
 def test_constant_velocity_baseline_through_the_loader(tmp_path: Path, womd_fixture_files: list[Path],
                                                        fmt: str, batch_size: int) -> None:

@@ -1,4 +1,4 @@
-"""Shard folders: Parquet and NPZ hold the same arrays, conversion is deterministic and atomic, and the
+"""Shard folders: Parquet, Arrow IPC and NPZ hold the same arrays, conversion is deterministic and atomic, and the
 manifest describes exactly what was written."""
 
 from __future__ import annotations
@@ -9,6 +9,8 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 import pytest
 
@@ -16,14 +18,14 @@ from kemp_data.io.tfrecord import TFRecordError, encode_record, read_tfrecord, w
 from kemp_data.pipeline import ConversionError
 from kemp_data.scene import ObjectType
 from kemp_data.shards.reader import ShardError, iter_batches, read_all, read_manifest, shard_files
-from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, columns
+from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, arrow_schema, columns
 from kemp_data.shards.writer import ShardWriter, shard_name
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
 from kemp_data.womd import WomdFormatError, convert_womd, read_womd_file
 
 CONFIG = VectorizeConfig.for_dataset("womd", targets="all")
-FORMATS = ["parquet", "npz"]
+FORMATS = ["parquet", "npz", "arrow"]
 
 
 def sha256(path: Path) -> str:
@@ -80,6 +82,120 @@ def test_parquet_and_npz_give_the_same_arrays(converted: dict[str, Path]) -> Non
             assert data[name].dtype == (object if dtype.kind == "U" else dtype), name
 
 
+def test_arrow_gives_the_parquet_arrays_and_batches(converted: dict[str, Path]) -> None:
+    parquet, arrow = read_all(converted["parquet"]), read_all(converted["arrow"])
+    assert list(arrow) == list(parquet)
+    _assert_same_arrays(parquet, arrow)
+    assert parquet["scenario_id"].dtype == arrow["scenario_id"].dtype == object
+    for batch_size in (1, 7, 128, 10_000):
+        for shards in (None, [1], [1, 0]):
+            for cols in (None, ["scenario_id", "fut_xy", "track_id"]):
+                p = list(iter_batches(converted["parquet"], batch_size, cols, shards=shards))
+                a = list(iter_batches(converted["arrow"], batch_size, cols, shards=shards))
+                assert [len(b["track_id"]) for b in a] == [len(b["track_id"]) for b in p]
+                for x, y in zip(p, a, strict=True):
+                    assert list(x) == list(y)
+                    _assert_same_arrays(x, y)
+
+
+def test_arrow_gives_the_parquet_arrays_on_the_real_scenario(tmp_path: Path, real_womd: Path) -> None:
+    config = VectorizeConfig.for_dataset("womd")
+    for fmt in ("parquet", "arrow"):
+        convert_womd([real_womd], tmp_path / fmt, config, fmt=fmt)
+    parquet, arrow = read_all(tmp_path / "parquet"), read_all(tmp_path / "arrow")
+    assert len(parquet["track_id"]) > 0
+    _assert_same_arrays(parquet, arrow)
+    _assert_same_arrays(arrow, _expected_samples([real_womd], config))
+
+
+def test_arrow_file_carries_the_parquet_schema_in_128_row_batches(tmp_path: Path, converted: dict[str, Path],
+                                                                 womd_fixture_files: list[Path]) -> None:
+    a = ipc.open_file(pa.memory_map(str(shard_files(converted["arrow"])[0])))
+    p = pq.ParquetFile(shard_files(converted["parquet"])[0])
+    assert a.schema.equals(arrow_schema(CONFIG), check_metadata=True)  # the writer's schema, metadata and all
+    assert a.schema.equals(p.schema_arrow) and a.schema.metadata == p.schema_arrow.metadata
+    assert [f.metadata for f in a.schema] == [f.metadata for f in p.schema_arrow]
+    assert json.loads(a.schema.field("map_xy").metadata[b"shape"]) == [256, 20, 2]
+    assert a.schema.metadata[b"kemp_schema_version"] == str(SCHEMA_VERSION).encode()
+    assert [a.get_batch(i).num_rows for i in range(a.num_record_batches)] == \
+        [p.metadata.row_group(i).num_rows for i in range(p.metadata.num_row_groups)]
+    # More than one row group's worth: batches of the Parquet writer's row groups, 128 rows (the last shorter).
+    batch, _ = vectorize_scene(next(read_womd_file(womd_fixture_files[0])).scene, CONFIG)
+    for fmt in ("parquet", "arrow"):
+        with ShardWriter(tmp_path / shard_name(0, 1, fmt), CONFIG, fmt) as w:
+            for _ in range(50):
+                w.write(batch)
+    a = ipc.open_file(pa.memory_map(str(tmp_path / shard_name(0, 1, "arrow"))))
+    p = pq.ParquetFile(tmp_path / shard_name(0, 1, "parquet"))
+    sizes = [a.get_batch(i).num_rows for i in range(a.num_record_batches)]
+    assert sizes == [p.metadata.row_group(i).num_rows for i in range(p.metadata.num_row_groups)]
+    assert sum(sizes) == 50 * len(batch["track_id"]) and max(sizes) == 128 and len(sizes) > 2
+    # zstd-compressed buffers; pandas-free readers see the same table.
+    assert a.read_all().equals(p.read())
+
+
+def test_arrow_writer_is_byte_deterministic(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    batch, _ = vectorize_scene(next(read_womd_file(womd_fixture_files[0])).scene, CONFIG)
+    digests = []
+    for run in ("a", "b"):
+        path = tmp_path / run / shard_name(0, 1, "arrow")
+        path.parent.mkdir()
+        with ShardWriter(path, CONFIG, "arrow") as w:
+            for _ in range(30):
+                w.write(batch)
+        digests.append(sha256(path))
+        assert [p.name for p in path.parent.iterdir()] == [path.name]  # the temporary file was renamed
+    assert digests[0] == digests[1]
+
+
+def _corrupt_copy(tmp_path: Path, converted: dict[str, Path], damage) -> Path:  # noqa: ANN001
+    folder = tmp_path / "copy"
+    shutil.copytree(converted["arrow"], folder)
+    path = folder / "part-00001-of-00002.arrow"
+    path.write_bytes(damage(path.read_bytes()))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [lambda b: b[: len(b) // 2], lambda b: b[:-3], lambda b: b"", lambda b: b"PAR1" + b[4:],
+     lambda b: b"not an arrow file at all"],
+    ids=["half", "footer-cut", "empty", "bad-magic", "other-file"],
+)
+def test_corrupt_arrow_shard_names_the_file(tmp_path: Path, converted: dict[str, Path], damage) -> None:  # noqa: ANN001
+    folder = _corrupt_copy(tmp_path, converted, damage)
+    with pytest.raises(ShardError, match=r"part-00001-of-00002\.arrow: not a readable Arrow IPC shard file") as info:
+        read_all(folder)
+    assert "\n" not in str(info.value)
+    assert len(list(iter_batches(folder, shards=[0]))) > 0  # the intact shard still reads
+
+
+def test_arrow_shard_of_another_schema_is_refused(tmp_path: Path, converted: dict[str, Path]) -> None:
+    folder = tmp_path / "copy"
+    shutil.copytree(converted["arrow"], folder)
+    path = folder / "part-00000-of-00002.arrow"
+    table = ipc.open_file(pa.memory_map(str(path))).read_all()
+    meta = dict(table.schema.metadata)
+    meta[b"kemp_schema_version"] = str(SCHEMA_VERSION + 1).encode()
+    with ipc.new_file(str(path), table.schema.with_metadata(meta)) as w:
+        w.write_table(table.replace_schema_metadata(meta))
+    with pytest.raises(ShardError, match=rf"part-00000-of-00002\.arrow: schema 'kemp-shards' version "
+                                         rf"'{SCHEMA_VERSION + 1}', this kemp reads 'kemp-shards' version"):
+        read_all(folder)
+
+
+def test_ground_truth_of_an_arrow_folder(converted: dict[str, Path]) -> None:
+    """Scoring reads the tracks tables beside the shards (always Parquet): the same for every shard format."""
+    from kemp_metrics.ground_truth import load_scenario_tracks
+
+    want = load_scenario_tracks([converted["parquet"]])
+    got = load_scenario_tracks([converted["arrow"]])
+    assert [t.scenario_id for t in got] == [t.scenario_id for t in want] and len(got) == 4
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g.states, w.states)
+        np.testing.assert_array_equal(g.track_id, w.track_id)
+
+
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_shards_hold_exactly_the_vectorized_samples(converted: dict[str, Path], womd_fixture_files: list[Path],
                                                     fmt: str) -> None:
@@ -125,6 +241,7 @@ def test_parquet_file_carries_schema_and_shapes(converted: dict[str, Path]) -> N
 def test_shard_names() -> None:
     assert shard_name(0, 2, "parquet") == "part-00000-of-00002.parquet"
     assert shard_name(15, 16, "npz") == "part-00015-of-00016.npz"
+    assert shard_name(3, 16, "arrow") == "part-00003-of-00016.arrow"
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -132,7 +249,7 @@ def test_manifest_describes_sources_and_shards(converted: dict[str, Path], womd_
                                                fmt: str, check_crc32c) -> None:
     folder = converted[fmt]
     manifest = read_manifest(folder)
-    ext = {"parquet": ".parquet", "npz": ".npz"}[fmt]
+    ext = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}[fmt]
     names = sorted(p.name for p in folder.iterdir())
     assert [n for n in names if n.startswith("part-")] == [f"part-00000-of-00002{ext}", f"part-00001-of-00002{ext}"]
     # Nothing else but the manifest and the companion files the manifest lists (no temporary or staging files).
