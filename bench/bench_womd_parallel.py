@@ -5,8 +5,9 @@
 
 Generates realistic synthetic WOMD files (80 tracks x 91 steps, ~20,000 map points, 4 targets per scenario;
 `kemp_data.womd.synthetic`); the main set is `--long-files` hard links to them under new names (distinct
-inputs, as long a run as wanted). Each configuration runs the real CLI in a fresh process while a sampler
-reads the resident memory (VmRSS) and CPU time of every process of its tree from /proc every 50 ms:
+inputs, as long a run as wanted). Each configuration runs the real CLI in a fresh process twice: timed
+alone (the wall times), then while a sampler reads the resident memory (VmRSS) and CPU time of every
+process of its tree from /proc every 100 ms (the sampler's own CPU would slow a run that uses every core):
 
   - the main set with 1, 2, ... local worker processes (whole files as tasks);
   - one large file (the generated files concatenated): whole with 1 worker, and cut into shards of record
@@ -105,12 +106,17 @@ class Sampler(threading.Thread):
                 else:
                     role = "other"  # the fork server, the resource tracker, Ray's daemons
                 self.rows.append((now, pid, role, rss))
-            time.sleep(0.05)
+            time.sleep(0.1)
 
 
 def _run(files: list[Path], out: Path, *args: str) -> dict:
+    """One configuration, twice: timed alone (wall time), then again under the /proc sampler (CPU, memory).
+    The sampler costs CPU itself, which would slow a run that uses every core."""
     cmd = [sys.executable, "-m", "kemp_cli.preprocess", "womd", *map(str, files), "--out", str(out), "--overwrite",
            "-q", *args]
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    timed = time.perf_counter() - t
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sampler = Sampler(proc.pid)
@@ -121,7 +127,7 @@ def _run(files: list[Path], out: Path, *args: str) -> dict:
     sampler.join()
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {stderr}")
-    # CPU of every process of the tree as last sampled from /proc (the final <= 50 ms of each is missed):
+    # CPU of every process of the tree as last sampled from /proc (the final <= 100 ms of each is missed):
     # getrusage would miss the workers, which the fork server reaps, not us.
     cpu = sum(sampler.cpu.values())
     scenarios = json.loads((out / "manifest.json").read_text())["totals"]["scenarios"]
@@ -131,7 +137,7 @@ def _run(files: list[Path], out: Path, *args: str) -> dict:
         by_pid[pid] = (role, max(rss, by_pid.get(pid, (role, 0))[1]))
         total_by_time[now] = total_by_time.get(now, 0) + rss
     workers = [rss for role, rss in by_pid.values() if role == "worker" and by_pid]
-    return {"wall_s": wall, "cpu_s": cpu, "scenarios": scenarios, "rows": sampler.rows,
+    return {"wall_s": timed, "wall_sampled_s": wall, "cpu_s": cpu, "scenarios": scenarios, "rows": sampler.rows,
             "driver_peak_mb": by_pid.get(proc.pid, ("", 0))[1] / 2**20,
             "worker_peak_mb": max(workers) / 2**20 if workers else 0.0,
             "tree_peak_mb": max(total_by_time.values()) / 2**20 if total_by_time else 0.0, "stdout": stdout}
@@ -161,7 +167,7 @@ def main() -> int:
     ap.add_argument("--per-file", type=int, default=16)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-ray", action="store_true")
-    ap.add_argument("--long-files", type=int, default=120,
+    ap.add_argument("--long-files", type=int, default=360,
                     help="files of the main set (hard links to the generated files, under new names)")
     ap.add_argument("--big-copies", type=int, default=3, help="copies of the generated files in the one big file")
     ap.add_argument("--workdir", type=Path, default=None)
@@ -252,12 +258,14 @@ def main() -> int:
     two = results.get(f"{args.long_files} files, local, 2 worker(s)")
     if one:
         per_core = one["scenarios"] / one["cpu_s"]
-        eff = (two["scenarios"] / two["wall_s"]) / (2 * one["scenarios"] / one["wall_s"]) if two else 1.0
+        # Efficiency from CPU per scenario (1 worker / 2 workers): wall-time ratios on a shared VM swing with
+        # other load and with the write-back of the output, CPU time much less.
+        eff = (one["cpu_s"] / one["scenarios"]) / (two["cpu_s"] / two["scenarios"]) if two else 1.0
         womd_scenarios, womd_bytes = 574_000, 730e9
         secs = womd_scenarios / (64 * per_core * min(eff, 1.0))
         print(f"\nestimate for full WOMD ({womd_scenarios:,} scenarios, ~730 GB) on a 64-core machine with 64 "
               f"workers: {per_core:.0f} scenarios per CPU-second (1 worker, whole process) x 64 x {min(eff, 1.0):.2f} "
-              f"(2-worker scaling efficiency here) = {secs / 60:.1f} min if CPU-bound; that needs "
+              f"(2-worker CPU efficiency here) = {secs / 60:.1f} min if CPU-bound; that needs "
               f"{womd_bytes / secs / 1e9:.1f} GB/s of input, so with less read bandwidth the disk or network is the "
               f"limit (at 1 GB/s: {womd_bytes / 1e9 / 60:.1f} min; at 3 GB/s: {womd_bytes / 3e9 / 60:.1f} min)")
         results["estimate_64_core_min"] = secs / 60
