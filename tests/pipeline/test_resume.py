@@ -184,3 +184,24 @@ def test_interrupt_keeps_finished_shards(inputs: Path, uninterrupted: Path, tmp_
     assert summary.resumed_shards == 2
     same_folder(uninterrupted, out)
     assert summary.scenarios == NUM_FILES * PER_FILE
+
+
+def test_grouped_argoverse_conversion_resumes(tmp_path: Path) -> None:
+    """Shards of several files (AV2 scenario folders) resume the same way: kept shards are not redone."""
+    from kemp_data.av2 import convert_av2
+    from kemp_data.av2.synthetic import write_synthetic_split
+
+    write_synthetic_split(tmp_path / "val", 7, seed=5)
+    convert_av2([tmp_path / "val"], tmp_path / "ref", per_shard=2)
+
+    def stop_after_two_shards(nbytes: int, scenarios: int) -> None:
+        if scenarios >= 5:
+            raise KeyboardInterrupt
+
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        convert_av2([tmp_path / "val"], out, per_shard=2, progress=stop_after_two_shards)
+    assert len(list(out.glob(".staging-*/done/*.json"))) == 2
+    summary = convert_av2([tmp_path / "val"], out, per_shard=2, resume=True)
+    assert summary.resumed_shards == 2 and len(summary.sources) == 4
+    same_folder(tmp_path / "ref", out)
