@@ -26,14 +26,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from kemp_data.io.crc import combine_hex
 from kemp_data.io.tfrecord import (
     MAX_RECORD_BYTES,
     ReadStats,
     TFRecordError,
     crc32c,
     encode_record,
+    index_tfrecord,
     masked_crc32c,
     read_tfrecord,
+    split_spans,
 )
 
 
@@ -224,6 +227,44 @@ def test_intact_files_read_back_exactly(tmp_path: Path, payloads: list[bytes]) -
     path.write_bytes(data)
     check_strict(path, data)
     assert check_skip_corrupt(path, data) == payloads
+
+
+@_settings(200)
+@given(mutated_file(), st.integers(1, 4))
+def test_spans_read_what_the_whole_file_reads(tmp_path: Path, case: tuple[list[bytes], bytes, bytes, str],
+                                              max_records: int) -> None:
+    """`--records-per-shard` cuts files at the offsets `index_tfrecord` finds: on any (mutated) file, either
+    the index refuses (the framing is damaged) or reading the spans one by one gives the records, errors
+    and CRC-32C of one strict read of the whole file."""
+    _, _, data, _ = case
+    path = tmp_path / "spans.tfrecord"
+    path.write_bytes(data)
+    expected, broken_at = reference_parse(data)
+    with time_limit(10):
+        offsets = index_tfrecord(path)
+    if offsets is None:
+        assert broken_at is not None, "a cleanly framed file was refused"
+        return
+    assert offsets[: len(expected)] == [o for o, _ in expected]  # (the index does not check payload CRCs)
+    whole, whole_error, whole_stats = _read_strict(path)
+    got: list = []
+    crcs: list[tuple[str, int]] = []
+    error = None
+    for span in split_spans(offsets, len(data), -(-len(offsets) // max_records)) if offsets else []:
+        stats = ReadStats()
+        try:
+            got.extend(read_tfrecord(path, stats=stats, span=span))
+        except TFRecordError as exc:
+            error = exc
+            break
+        assert stats.records == span.records
+        crcs.append((stats.crc32c, span.end - span.start))
+    assert [(r.index, r.offset, r.payload) for r in got] == [(r.index, r.offset, r.payload) for r in whole]
+    assert (error is None) == (whole_error is None)
+    if error is not None:
+        assert str(error) == str(whole_error)  # the same file, record and byte offset
+    elif offsets:
+        assert combine_hex(crcs) == whole_stats.crc32c
 
 
 @pytest.mark.fuzz_long
