@@ -234,7 +234,7 @@ class ShardTask:
 
 @dataclass(frozen=True)
 class Job:
-    """What every task needs; sent once to each worker."""
+    """What every task needs (options only, small): pickled with each task, or put once in Ray's object store."""
 
     dataset: str
     reader: SceneReader
