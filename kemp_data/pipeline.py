@@ -118,6 +118,7 @@ class ConversionSummary:
     seconds: float = 0.0
     workers: int = 1
     executor: str = "local"
+    address: str | None = None  # the Ray cluster joined, if any
     resumed_shards: int = 0  # shards kept from an interrupted run (resume)
     already_complete: bool = False  # resume found the folder finished: nothing was converted
 
@@ -150,7 +151,8 @@ class ConversionSummary:
             return (f"{self.out_dir} is already complete ({len(self.sources)} shard(s), {self.scenarios} scenarios, "
                     f"{self.samples} samples; every shard matches its manifest entry): nothing to do")
         rate = self.scenarios / self.seconds if self.seconds > 0 else float("nan")
-        how = f"{self.workers} worker(s)" + (" on Ray" if self.executor == "ray" else "")
+        how = (f"the Ray cluster at {self.address}" if self.executor == "ray" and self.address
+               else f"{self.workers} worker(s)" + (" on Ray" if self.executor == "ray" else ""))
         lines = [
             f"wrote {len(self.sources)} shard(s) to {self.out_dir}",
             f"  scenarios {self.scenarios}, samples {self.samples}, "
@@ -680,7 +682,8 @@ def convert(
     fp = fingerprint(dataset, fmt, config, extra, tasks)
     out = Path(out_dir)
     t0 = time.perf_counter()
-    summary = ConversionSummary(out_dir=str(out), dataset=dataset, format=fmt, workers=workers, executor=executor)
+    summary = ConversionSummary(out_dir=str(out), dataset=dataset, format=fmt, workers=workers, executor=executor,
+                                address=address if executor == "ray" else None)
     if out.exists() and not out.is_dir():
         raise ConversionError(f"{out}: exists and is not a folder")
     created = not out.exists()

@@ -175,3 +175,12 @@ def test_ray_executor_on_a_local_instance(womd_inputs: Path, serial_cut: Path, t
     with pytest.raises(Exception, match=r"s\.tfrecord-00002-of-00005: bad payload CRC"):
         convert_womd([womd_inputs], tmp_path / "bad", workers=2, executor="ray")
     assert not (tmp_path / "bad").exists()
+
+
+def test_summary_names_how_the_work_ran() -> None:
+    from kemp_data.pipeline import ConversionSummary
+
+    assert "on 2 worker(s)" in ConversionSummary("o", "womd", "parquet", workers=2).describe()
+    assert "on 2 worker(s) on Ray" in ConversionSummary("o", "womd", "parquet", workers=2, executor="ray").describe()
+    assert "on the Ray cluster at auto" in ConversionSummary("o", "womd", "parquet", executor="ray",
+                                                             address="auto").describe()
