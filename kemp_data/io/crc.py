@@ -1,7 +1,9 @@
-"""CRC-32C of a whole file from the CRCs of its consecutive pieces.
+"""CRC-32C of a concatenation from the CRCs of its parts.
 
-A file converted in pieces (several workers reading spans of one TFRecord file) still records the CRC-32C of
-the whole file in the manifest: `crc32c_combine(crc(a), crc(b), len(b)) == crc(a + b)`. CRC is linear over
+The TFRecord reader computes one CRC pass per payload and combines it into the running CRC of the file
+(instead of checksumming every byte twice); a file cut into shards of record spans records each span's
+CRC, and the spans' CRCs combine to the file's: `crc32c_combine(crc(a), crc(b), len(b)) == crc(a + b)`.
+CRC is linear over
 GF(2): appending `len(b)` zero bytes to `a` is a fixed linear map on the 32-bit register; the maps for 2^k
 zero bytes are built once by repeated squaring, and `len(b)`'s set bits pick which to apply.
 """
@@ -58,7 +60,7 @@ def crc32c_combine(crc_a: int, crc_b: int, len_b: int) -> int:
 
 
 def combine_hex(parts: list[tuple[str, int]]) -> str:
-    """CRC-32C (8 hex digits) of consecutive pieces given as (crc hex, byte length), in file order."""
+    """CRC-32C (8 hex digits) of consecutive parts given as (crc hex, byte length), in file order."""
     crc = 0
     for hexdigest, length in parts:
         crc = crc32c_combine(crc, int(hexdigest, 16), length)
