@@ -3,9 +3,8 @@
 The TFRecord reader computes one CRC pass per payload and combines it into the running CRC of the file
 (instead of checksumming every byte twice); a file cut into shards of record spans records each span's
 CRC, and the spans' CRCs combine to the file's: `crc32c_combine(crc(a), crc(b), len(b)) == crc(a + b)`.
-CRC is linear over
-GF(2): appending `len(b)` zero bytes to `a` is a fixed linear map on the 32-bit register; the maps for 2^k
-zero bytes are built once by repeated squaring, and `len(b)`'s set bits pick which to apply.
+CRC is linear over GF(2): appending `len(b)` zero bytes to `a` is a fixed linear map on the 32-bit register;
+the maps for 2^k zero bytes are built once by repeated squaring, and `len(b)`'s set bits pick which to apply.
 """
 
 from __future__ import annotations
