@@ -2,7 +2,7 @@
 
 Reading fields through Python protobuf objects costs ~20 ms per WOMD scenario (7,500 object states and
 20,000 map points, each an attribute access); this walks the bytes once, filling
-arrays sized by an upper bound, in a few ms.
+arrays sized from the scenarios seen before (a second pass where they were too small), in about a millisecond.
 It follows protobuf's parsing rules for what WOMD files contain: unknown fields and fields of an
 unexpected wire type are skipped, the last value of a singular field wins, a singular sub-message that
 appears twice is merged, repeated scalars are accepted packed or unpacked, and a `oneof` keeps its last
@@ -182,19 +182,21 @@ def _map_point(buf, pos, end, out, row, scr):
 
 
 @njit
-def _int64s(buf, pos, end, wt, fill, cnt, ci, out):
-    """A repeated int64 field occurrence, packed or not: append to out at cnt[ci]."""
+def _int64s(buf, pos, end, wt, cnt, ci, out):
+    """A repeated int64 field occurrence, packed or not: append to out at cnt[ci] (the values that fit; all are
+    counted)."""
     if wt == _WT_VARINT:
         v, pos = _varint(buf, pos, end)
-        if fill:
+        if cnt[ci] < out.shape[0]:
             out[cnt[ci]] = v
         cnt[ci] += 1
         return pos, 1
     s, e = _len(buf, pos, end)
-    if not fill:
+    if cnt[ci] + (e - s) > out.shape[0]:  # may not fit (a varint has at least one byte): count them only
         k = _count_varints(buf, s, e)
-        cnt[ci] += k
-        return e, k
+        if cnt[ci] + k > out.shape[0]:
+            cnt[ci] += k
+            return e, k
     k = 0
     p = s
     while p < e:
@@ -214,8 +216,10 @@ def _state_layout(buf, pos):
 
 
 @njit
-def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
-    """General ObjectState decoding (any field order, missing or repeated fields)."""
+def _object_state(buf, pos, end, row, st_f64, st_f32, st_valid, scr):
+    """General ObjectState decoding (any field order, missing or repeated fields) into row `row`, or only a
+    walk over the fields if row < 0."""
+    fill = row >= 0
     if fill:
         for k in range(3):
             st_f64[row, k] = 0.0
@@ -242,7 +246,7 @@ def _object_state(buf, pos, end, fill, row, st_f64, st_f32, st_valid, scr):
 
 
 @njit
-def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
+def _state_run(buf, p, e, row0, st_f64, st_f32, st_valid, scr):
     """Decode consecutive `states` fields of a Track (the first tag already read) in a tight loop."""
     k = 0
     while True:
@@ -252,8 +256,8 @@ def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
         else:
             s3, e3 = _len(buf, p, e)
         r = row0 + k
-        if not fill:
-            pass  # counting pass: only the lengths are walked
+        if r >= st_f64.shape[0]:
+            _object_state(buf, s3, e3, -1, st_f64, st_f32, st_valid, scr)  # no room: check the bytes only
         elif e3 - s3 == 59 and _state_layout(buf, s3):
             # fast path, kept in this loop (numba inlining of the general decoder is slower than a call)
             for j in range(3):
@@ -273,7 +277,7 @@ def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
                 st_f64[r, 2] = _ld_f64(buf, s3 + 1)
             st_valid[r] = buf[e3 - 1] != 0
         else:
-            _object_state(buf, s3, e3, fill, r, st_f64, st_f32, st_valid, scr)
+            _object_state(buf, s3, e3, r, st_f64, st_f32, st_valid, scr)
         k += 1
         p = e3
         if p >= e or buf[p] != 0x1A:  # next field is not another state (field 3, length-delimited)
@@ -282,7 +286,7 @@ def _state_run(buf, p, e, fill, row0, st_f64, st_f32, st_valid, scr):
 
 
 @njit
-def _point_run(buf, q, e, tag, fill, row0, pts, scr):
+def _point_run(buf, q, e, tag, row0, pts, scr):
     """Decode consecutive MapPoint fields with the same one-byte tag (the first tag already read)."""
     k = 0
     while True:
@@ -292,8 +296,8 @@ def _point_run(buf, q, e, tag, fill, row0, pts, scr):
         else:
             s4, e4 = _len(buf, q, e)
         r = row0 + k
-        if not fill:
-            pass  # counting pass
+        if r >= pts.shape[0]:
+            _map_point(buf, s4, e4, pts, -1, scr)  # no room: check the bytes only
         elif e4 - s4 == 27 and (buf[s4] == 0x09) & (buf[s4 + 9] == 0x11) & (buf[s4 + 18] == 0x19):
             # fast path: x, y, z present once each, in field order (how WOMD files are written)
             pts[r, 0] = _ld_f64(buf, s4 + 1)
@@ -312,7 +316,7 @@ def _point_run(buf, q, e, tag, fill, row0, pts, scr):
 
 
 @njit
-def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f32, st_valid, ooi, ttp,
+def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f32, st_valid, ooi, ttp,
             mf_id, mf_kind, mf_sub, mf_speed, mf_npts, mf_nentry, mf_nexit, mf_nsl, pts, entry, exit_, sl,
             dyn_nls, ls_lane, ls_state, ls_stop):
     end = len(buf)
@@ -322,7 +326,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
         fn, wt = tag >> 3, tag & 7
         if fn == 1 and wt == _WT_I64:  # timestamps_seconds, unpacked
             v, pos = _f64(buf, pos, end, scr)
-            if fill:
+            if cnt[C_TS] < ts.shape[0]:
                 ts[cnt[C_TS]] = v
             cnt[C_TS] += 1
         elif fn == 1 and wt == _WT_LEN:  # timestamps_seconds, packed
@@ -331,7 +335,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                 raise ValueError("packed double field length is not a multiple of 8")
             for p in range(s, e, 8):
                 v, _ = _f64(buf, p, e, scr)
-                if fill:
+                if cnt[C_TS] < ts.shape[0]:
                     ts[cnt[C_TS]] = v
                 cnt[C_TS] += 1
             pos = e
@@ -339,6 +343,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
             s, e = _len(buf, pos, end)
             t = cnt[C_TRK]
             nst = 0
+            fill = t < trk_id.shape[0]
             if fill:
                 trk_id[t] = 0
                 trk_type[t] = 0
@@ -355,7 +360,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                     if fill and 0 <= np.int32(v) <= 4:  # proto2 closed enum (an int32): unknown values are not stored
                         trk_type[t] = np.int32(v)
                 elif f2 == 3 and w2 == _WT_LEN:
-                    p, k = _state_run(buf, p, e, fill, cnt[C_ST], st_f64, st_f32, st_valid, scr)
+                    p, k = _state_run(buf, p, e, cnt[C_ST], st_f64, st_f32, st_valid, scr)
                     cnt[C_ST] += k
                     nst += k
                 else:
@@ -366,7 +371,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
             pos = e
         elif fn == 4:  # objects_of_interest (int32, packed or not)
             if wt == _WT_VARINT or wt == _WT_LEN:
-                pos, _ = _int64s(buf, pos, end, wt, fill, cnt, C_OOI, ooi)
+                pos, _ = _int64s(buf, pos, end, wt, cnt, C_OOI, ooi)
             else:
                 pos = _skip(buf, pos, end, wt)
         elif fn == 5 and wt == _WT_LEN:  # scenario_id
@@ -385,6 +390,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
         elif fn == 11 and wt == _WT_LEN:  # tracks_to_predict
             s, e = _len(buf, pos, end)
             r = cnt[C_TTP]
+            fill = r < ttp.shape[0]
             if fill:
                 ttp[r, 0] = 0
                 ttp[r, 1] = 0
@@ -404,6 +410,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
             s, e = _len(buf, pos, end)
             d = cnt[C_DYN]
             n = 0
+            fill_d = d < dyn_nls.shape[0]
             p = s
             while p < e:
                 tg, p = _tag(buf, p, e)
@@ -411,6 +418,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                 if f2 == 1 and w2 == _WT_LEN:
                     s3, e3 = _len(buf, p, e)
                     r = cnt[C_LS]
+                    fill = r < ls_lane.shape[0]
                     if fill:
                         ls_lane[r] = 0
                         ls_state[r] = 0
@@ -462,7 +470,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                     p = e3
                 else:
                     p = _skip(buf, p, e, w2)
-            if fill:
+            if fill_d:
                 dyn_nls[d] = n
             cnt[C_DYN] += 1
             pos = e
@@ -470,6 +478,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
             s, e = _len(buf, pos, end)
             pos = e
             m = cnt[C_MF]
+            fill = m < mf_id.shape[0]
             kind = 0
             pt0, en0, ex0, sl0 = cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL]
             single_pt = -1  # row of the stop sign position, merged if it appears twice
@@ -488,8 +497,7 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                     continue
                 if f2 != kind:  # a new oneof member replaces the previous one
                     kind = f2
-                    if fill:  # the counting pass keeps the replaced member's rows: the fill pass writes them first
-                        cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL] = pt0, en0, ex0, sl0
+                    cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL] = pt0, en0, ex0, sl0  # its rows go
                     single_pt = -1
                     sub = 0
                     speed = np.nan
@@ -509,24 +517,24 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
                             sub = np.int32(v)
                     elif ((kind == 3 and f3 == 8) or ((kind == 4 or kind == 5) and f3 == 2)
                           or (kind >= 8 and f3 == 1)) and w3 == _WT_LEN:
-                        q, k = _point_run(buf, q, e3, tg3, fill, cnt[C_PT], pts, scr)
+                        q, k = _point_run(buf, q, e3, tg3, cnt[C_PT], pts, scr)
                         cnt[C_PT] += k
                     elif kind == 3 and f3 == 9 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_ENTRY, entry)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, C_ENTRY, entry)
                     elif kind == 3 and f3 == 10 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_EXIT, exit_)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, C_EXIT, exit_)
                     elif kind == 7 and f3 == 1 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, fill, cnt, C_SL, sl)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, C_SL, sl)
                     elif kind == 7 and f3 == 2 and w3 == _WT_LEN:
                         s4, e4 = _len(buf, q, e3)
                         if single_pt < 0:
                             single_pt = cnt[C_PT]
-                            if fill:
+                            if single_pt < pts.shape[0]:
                                 pts[single_pt, 0] = 0.0
                                 pts[single_pt, 1] = 0.0
                                 pts[single_pt, 2] = 0.0
                             cnt[C_PT] += 1
-                        _map_point(buf, s4, e4, pts, single_pt if fill else -1, scr)
+                        _map_point(buf, s4, e4, pts, single_pt if single_pt < pts.shape[0] else -1, scr)
                         q = e4
                     else:
                         q = _skip(buf, q, e3, w3)
@@ -545,51 +553,79 @@ def _decode(buf, scr, fill, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st
     return 0
 
 
+# Rows per payload byte of each counter, the most seen so far in this process: the first guess of the array sizes
+# of the next scenario (see decode_scenario_arrays). Only a guess: the output never depends on it.
+_DENSITY = np.zeros(12)
+_SLACK = 1.125
+
+
+_SPEC = {  # output key: (counter, row shape, dtype)
+    "timestamps": (C_TS, (), np.float64),
+    "track_id": (C_TRK, (), np.int64),
+    "track_type": (C_TRK, (), np.int32),
+    "track_num_states": (C_TRK, (), np.int64),
+    "state_f64": (C_ST, (3,), np.float64),
+    "state_f32": (C_ST, (6,), np.float32),
+    "state_valid": (C_ST, (), np.bool_),
+    "objects_of_interest": (C_OOI, (), np.int64),
+    "tracks_to_predict": (C_TTP, (2,), np.int64),
+    "map_id": (C_MF, (), np.int64),
+    "map_kind": (C_MF, (), np.int32),
+    "map_subtype": (C_MF, (), np.int32),
+    "map_speed_limit": (C_MF, (), np.float64),
+    "map_num_points": (C_MF, (), np.int64),
+    "map_num_entry": (C_MF, (), np.int64),
+    "map_num_exit": (C_MF, (), np.int64),
+    "map_num_stop_lanes": (C_MF, (), np.int64),
+    "map_points": (C_PT, (3,), np.float64),
+    "entry_lanes": (C_ENTRY, (), np.int64),
+    "exit_lanes": (C_EXIT, (), np.int64),
+    "stop_sign_lanes": (C_SL, (), np.int64),
+    "dyn_num_lane_states": (C_DYN, (), np.int64),
+    "lane_state_lane": (C_LS, (), np.int64),
+    "lane_state_state": (C_LS, (), np.int32),
+    "lane_state_stop_point": (C_LS, (3,), np.float64),
+}
+
+
 def decode_scenario_arrays(payload: bytes, tracks_only: bool = False) -> dict[str, np.ndarray | int | str | bool]:
-    """Decode one serialized Scenario into flat arrays (see the keys below). Raises ValueError on bad bytes."""
+    """Decode one serialized Scenario into flat arrays (see `_SPEC` for the keys). Raises ValueError on bad bytes.
+
+    The array sizes are guessed from the densest scenarios decoded so far in this process (rows per payload byte
+    of each kind, plus slack), which makes one pass over the bytes the usual case; the output does not depend
+    on the guess.
+    """
+    cap = (_DENSITY * (len(payload) * _SLACK)).astype(np.int64)
+    out, cnt = _decode_arrays(payload, cap, tracks_only)
+    if len(payload):
+        np.maximum(_DENSITY, cnt / len(payload), out=_DENSITY)
+    return out
+
+
+# Rows per payload byte of each counter, the most seen so far in this process: the first guess of the array sizes
+# of the next scenario. Only a guess: a scenario denser than any before takes a second pass.
+_DENSITY = np.zeros(12)
+_SLACK = 1.125
+
+
+def _decode_arrays(payload: bytes, cap: np.ndarray, tracks_only: bool) -> tuple[dict[str, Any], np.ndarray]:
+    """Decode into arrays of cap[counter] rows first. The decoder writes the rows that fit and counts them all;
+    if a count exceeds its array, the counts are exact (the rows of a oneof member replaced by a later one are
+    taken back), so a second pass into arrays of exactly those sizes fills everything. np.empty is safe: the
+    decoder writes every field of every row it keeps (defaults included). Returns (arrays, counts)."""
     buf = np.frombuffer(payload, np.uint8)
     scr = _Scratch.make()
     cnt = np.zeros(12, np.int64)
     sc = np.zeros(6, np.int64)
-    # Two passes: the first walks tags and lengths only, to size the arrays; the second fills them. The sizes
-    # are upper bounds (a oneof member replaced by a later one is counted too, because the fill pass writes
-    # its rows before it is replaced); the arrays are cut to the rows kept.
-    spec = {
-        "timestamps": (C_TS, (), np.float64),
-        "track_id": (C_TRK, (), np.int64),
-        "track_type": (C_TRK, (), np.int32),
-        "track_num_states": (C_TRK, (), np.int64),
-        "state_f64": (C_ST, (3,), np.float64),
-        "state_f32": (C_ST, (6,), np.float32),
-        "state_valid": (C_ST, (), np.bool_),
-        "objects_of_interest": (C_OOI, (), np.int64),
-        "tracks_to_predict": (C_TTP, (2,), np.int64),
-        "map_id": (C_MF, (), np.int64),
-        "map_kind": (C_MF, (), np.int32),
-        "map_subtype": (C_MF, (), np.int32),
-        "map_speed_limit": (C_MF, (), np.float64),
-        "map_num_points": (C_MF, (), np.int64),
-        "map_num_entry": (C_MF, (), np.int64),
-        "map_num_exit": (C_MF, (), np.int64),
-        "map_num_stop_lanes": (C_MF, (), np.int64),
-        "map_points": (C_PT, (3,), np.float64),
-        "entry_lanes": (C_ENTRY, (), np.int64),
-        "exit_lanes": (C_EXIT, (), np.int64),
-        "stop_sign_lanes": (C_SL, (), np.int64),
-        "dyn_num_lane_states": (C_DYN, (), np.int64),
-        "lane_state_lane": (C_LS, (), np.int64),
-        "lane_state_state": (C_LS, (), np.int32),
-        "lane_state_stop_point": (C_LS, (3,), np.float64),
-    }
-    empty = [np.empty((0, *shape), dtype) for _, shape, dtype in spec.values()]
-    _decode(buf, scr, False, tracks_only, cnt, sc, *empty)
-    n = cnt.copy()
-    cnt[:] = 0
-    sc[:] = 0
-    # np.empty is safe: the decoder writes every field of every row (defaults included)
-    out: dict[str, Any] = {k: np.empty((n[c], *shape), dtype) for k, (c, shape, dtype) in spec.items()}
-    _decode(buf, scr, True, tracks_only, cnt, sc, *out.values())
-    out = {k: out[k][: cnt[c]] for k, (c, _, _) in spec.items()}
+    out: dict[str, Any] = {k: np.empty((cap[c], *shape), dtype) for k, (c, shape, dtype) in _SPEC.items()}
+    _decode(buf, scr, tracks_only, cnt, sc, *out.values())
+    if (cnt > cap).any():
+        exact = cnt.copy()
+        cnt[:] = 0
+        sc[:] = 0
+        out = {k: np.empty((exact[c], *shape), dtype) for k, (c, shape, dtype) in _SPEC.items()}
+        _decode(buf, scr, tracks_only, cnt, sc, *out.values())
+    out = {k: out[k][: cnt[c]] for k, (c, _, _) in _SPEC.items()}
     # objects_of_interest is int32 on the wire: protobuf keeps the low 32 bits of the varint, as for track ids.
     out["objects_of_interest"] = out["objects_of_interest"].astype(np.int32).astype(np.int64)
     out["scenario_id"] = bytes(payload[sc[S_ID_POS] : sc[S_ID_POS] + sc[S_ID_LEN]]).decode("utf-8", "replace")
@@ -597,7 +633,7 @@ def decode_scenario_arrays(payload: bytes, tracks_only: bool = False) -> dict[st
     out["sdc_track_index"] = int(sc[S_SDC])
     out["has_current_time_index"] = bool(sc[S_HAS_CUR])
     out["has_sdc_track_index"] = bool(sc[S_HAS_SDC])
-    return out
+    return out, cnt
 
 
 __all__ = ["decode_scenario_arrays"]
