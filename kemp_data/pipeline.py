@@ -229,7 +229,7 @@ def chunk_files(files: Sequence[Path], per_shard: int,
 class ShardTask:
     index: int
     name: str  # part-00003-of-00016.parquet
-    tracks: str  # tracks-00003-of-00016.parquet
+    tracks: str  # tracks-00003-of-00016.parquet (.arrow beside Arrow shards)
     files: tuple[str, ...]
     span: Span | None = None  # the records of files[0] this shard holds, when large files are cut
 
@@ -782,7 +782,7 @@ def _commit(out: Path, staging: Path, summary: ConversionSummary, config: Vector
     old_manifest = out / MANIFEST
     if old_manifest.exists():
         old_manifest.unlink()  # from here the folder is visibly incomplete until the new manifest lands
-    for pattern in [f"part-*-of-*{ext}" for ext in EXTENSION.values()] + ["tracks-*-of-*.parquet"]:
+    for pattern in [f"part-*-of-*{ext}" for ext in EXTENSION.values()] + ["tracks-*-of-*.parquet", "tracks-*-of-*.arrow"]:
         for old in out.glob(pattern):
             old.unlink()
     for src in summary.sources:

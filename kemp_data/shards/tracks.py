@@ -1,4 +1,5 @@
-"""Per-scenario ground-truth tracks, stored beside each shard (`tracks-00003-of-00016.parquet`).
+"""Per-scenario ground-truth tracks, stored beside each shard (`tracks-00003-of-00016.parquet`; `.arrow`, an
+Arrow IPC file, beside `--format arrow` shards).
 
 Scoring needs more than the target's own future: the WOMD overlap rate checks every object valid at the
 current step, and the trajectory type and miss thresholds need world-frame states. So every shard has a
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data._numba import njit
@@ -87,12 +89,42 @@ def _list_array(parts: list[np.ndarray], dtype: np.dtype | type, value_type: pa.
     offsets = np.zeros(len(parts) + 1, np.int32)
     np.cumsum([len(x) for x in parts], out=offsets[1:])
     values = np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
+    return _list_of(offsets, values, value_type)
+
+
+def _list_of(offsets: np.ndarray, values: np.ndarray, value_type: pa.DataType) -> pa.ListArray:
     return pa.ListArray.from_arrays(pa.array(offsets, pa.int32()), pa.array(values, value_type))
+
+
+@njit
+def _split_states(states, xy, rest):
+    """states (n, 7) float64 → xy (n, 2) float64 and rest (n, 5) float32 (length, width, heading, velocity:
+    float32 in every Scene, so the narrowing is exact)."""
+    for i in range(states.shape[0]):
+        xy[i, 0] = states[i, 0]
+        xy[i, 1] = states[i, 1]
+        for k in range(5):
+            rest[i, k] = states[i, 2 + k]
+
+
+@njit
+def _join_states(xy, rest, states):
+    for i in range(states.shape[0]):
+        states[i, 0] = xy[i, 0]
+        states[i, 1] = xy[i, 1]
+        for k in range(5):
+            states[i, 2 + k] = rest[i, k]
 
 
 # Min/max statistics are kept for the scalar columns only: nothing filters on the values inside the lists, and
 # computing them for ~50,000 states per scenario costs more than encoding them.
 _STATISTICS = ["dataset", "scenario_id", "current_index", "num_tracks", "num_steps", "sdc_index"]
+
+# Layout 2 (kemp 0.2): the states in two columns with the dtypes they have in a Scene, x, y float64 and the rest
+# float32: 36 instead of 56 bytes per state, ~30% less to compress (bench/bench_shard_writers.py). Layout 1, one
+# float64 `states` column, still reads.
+TRACKS_LAYOUT = 2
+_REST_FEATURES = STATE_FEATURES[2:]
 
 SCHEMA = pa.schema([
     pa.field("dataset", pa.string(), nullable=False),
@@ -102,31 +134,42 @@ SCHEMA = pa.schema([
     pa.field("num_steps", pa.int32(), nullable=False),
     pa.field("track_id", pa.list_(pa.int64()), nullable=False),
     pa.field("object_type", pa.list_(pa.int8()), nullable=False),
-    pa.field("states", pa.list_(pa.float64()), nullable=False,
-             metadata={"shape": '["num_tracks", "num_steps", 7]', "features": ",".join(STATE_FEATURES)}),
+    pa.field("states_xy", pa.list_(pa.float64()), nullable=False,
+             metadata={"shape": '["num_tracks", "num_steps", 2]', "features": "x,y"}),
+    pa.field("states_f32", pa.list_(pa.float32()), nullable=False,
+             metadata={"shape": '["num_tracks", "num_steps", 5]', "features": ",".join(_REST_FEATURES)}),
     pa.field("valid", pa.list_(pa.bool_()), nullable=False, metadata={"shape": '["num_tracks", "num_steps"]'}),
     pa.field("tracks_to_predict", pa.list_(pa.int32()), nullable=False),
     pa.field("difficulty", pa.list_(pa.int8()), nullable=False),
     pa.field("sdc_index", pa.int32(), nullable=False),
-    # Added after the first release: files without it read back with empty names.
     pa.field("track_name", pa.list_(pa.string()), nullable=False),
-], metadata={"kemp_table": "scenario-tracks"})
+], metadata={"kemp_table": "scenario-tracks", "kemp_tracks_layout": str(TRACKS_LAYOUT)})
+
+# Arrow IPC tracks files (beside `--format arrow` shards): lz4 buffer compression, the writer's fastest.
+TRACKS_ARROW_CODEC = "lz4"
 
 
 def tracks_name(shard_file: str) -> str:
-    """`part-00003-of-00016.parquet` → `tracks-00003-of-00016.parquet` (always Parquet)."""
-    stem = shard_file.split(".")[0]
-    return "tracks-" + stem[len("part-"):] + ".parquet"
+    """`part-00003-of-00016.parquet` → `tracks-00003-of-00016.parquet`; Arrow shards get Arrow tracks files
+    (`.arrow`), every other format Parquet."""
+    stem, _, ext = shard_file.partition(".")
+    return "tracks-" + stem[len("part-"):] + (".arrow" if ext == "arrow" else ".parquet")
 
 
 class TracksWriter:
-    """Collects ScenarioTracks rows and writes them under a temporary name, renamed on close."""
+    """Collects ScenarioTracks rows and writes them under a temporary name, renamed on close. A path ending in
+    `.arrow` gets an Arrow IPC file, any other a Parquet file (the same schema)."""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", compression_level=ZSTD_LEVEL,
-                                        use_dictionary=["dataset"], write_statistics=_STATISTICS)
+        self._writer: pq.ParquetWriter | ipc.RecordBatchFileWriter
+        if self.path.suffix == ".arrow":
+            self._writer = ipc.new_file(str(self._tmp), SCHEMA, options=ipc.IpcWriteOptions(
+                compression=pa.Codec(TRACKS_ARROW_CODEC), use_threads=False))
+        else:
+            self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", compression_level=ZSTD_LEVEL,
+                                            use_dictionary=["dataset"], write_statistics=_STATISTICS)
         self._rows: list[ScenarioTracks] = []
 
     def write(self, st: ScenarioTracks) -> None:
@@ -141,6 +184,11 @@ class TracksWriter:
         names = [list(x.track_name) for x in r]
         name_offsets = np.zeros(len(r) + 1, np.int32)
         np.cumsum([len(x) for x in names], out=name_offsets[1:])
+        states = np.concatenate([x.states.reshape(-1, 7) for x in r])
+        xy, rest = np.empty((len(states), 2)), np.empty((len(states), 5), np.float32)
+        _split_states(states, xy, rest)
+        step_offsets = np.zeros(len(r) + 1, np.int32)
+        np.cumsum([x.valid.size for x in r], out=step_offsets[1:])
         cols = [
             pa.array([x.dataset for x in r], pa.string()),
             pa.array([x.scenario_id for x in r], pa.string()),
@@ -149,15 +197,17 @@ class TracksWriter:
             pa.array([x.valid.shape[1] for x in r], pa.int32()),
             _list_array([x.track_id for x in r], np.int64, pa.int64()),
             _list_array([x.object_type for x in r], np.int8, pa.int8()),
-            _list_array([x.states.reshape(-1) for x in r], np.float64, pa.float64()),
-            _list_array([x.valid.reshape(-1) for x in r], np.bool_, pa.bool_()),
+            _list_of(step_offsets * 2, xy.reshape(-1), pa.float64()),
+            _list_of(step_offsets * 5, rest.reshape(-1), pa.float32()),
+            _list_of(step_offsets, np.concatenate([x.valid.reshape(-1) for x in r]), pa.bool_()),
             _list_array([x.tracks_to_predict for x in r], np.int32, pa.int32()),
             _list_array([x.difficulty for x in r], np.int8, pa.int8()),
             pa.array([x.sdc_index for x in r], pa.int32()),
             pa.ListArray.from_arrays(pa.array(name_offsets, pa.int32()),
                                      pa.array([n for x in names for n in x], pa.string())),
         ]
-        self._writer.write_table(pa.Table.from_arrays(cols, schema=SCHEMA))
+        table = pa.Table.from_arrays(cols, schema=SCHEMA)
+        self._writer.write_table(table)
         self._rows = []
 
     def close(self) -> None:
@@ -187,15 +237,26 @@ def _lists(col: pa.Array) -> tuple[np.ndarray, np.ndarray]:
     return col.values.to_numpy(zero_copy_only=False), col.offsets.to_numpy()
 
 
+def _batches(path: str | os.PathLike[str]) -> Iterator[pa.RecordBatch]:
+    if str(path).endswith(".arrow"):
+        with pa.memory_map(str(path)) as source:
+            reader = ipc.open_file(source)
+            for i in range(reader.num_record_batches):
+                yield reader.get_batch(i)
+    else:
+        yield from pq.ParquetFile(path).iter_batches(batch_size=64)
+
+
 def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
-    """Yield the ScenarioTracks rows of one tracks file."""
-    pf = pq.ParquetFile(path)
-    for batch in pf.iter_batches(batch_size=64):
+    """Yield the ScenarioTracks rows of one tracks file (Parquet or Arrow IPC, by its name; either layout)."""
+    for batch in _batches(path):
+        names_in = batch.schema.names
         scalars = {k: batch.column(k).to_pylist() for k in ("dataset", "scenario_id", "current_index",
                                                              "num_tracks", "num_steps", "sdc_index")}
-        lists = {k: _lists(batch.column(k)) for k in ("track_id", "object_type", "states", "valid",
+        state_cols = ("states",) if "states" in names_in else ("states_xy", "states_f32")  # layout 1 or 2
+        lists = {k: _lists(batch.column(k)) for k in ("track_id", "object_type", *state_cols, "valid",
                                                      "tracks_to_predict", "difficulty")}
-        names = (batch.column("track_name").to_pylist() if "track_name" in batch.schema.names
+        names = (batch.column("track_name").to_pylist() if "track_name" in names_in
                  else [[] for _ in range(batch.num_rows)])
 
         def row(name: str, i: int, lists: dict[str, tuple[np.ndarray, np.ndarray]] = lists) -> np.ndarray:
@@ -204,12 +265,18 @@ def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
 
         for i in range(batch.num_rows):
             a, t = scalars["num_tracks"][i], scalars["num_steps"][i]
+            if len(state_cols) == 1:
+                states = row("states", i).astype(np.float64).reshape(a, t, 7)
+            else:
+                states = np.empty((a, t, 7))
+                _join_states(row("states_xy", i).astype(np.float64).reshape(a * t, 2),
+                             row("states_f32", i).astype(np.float32).reshape(a * t, 5), states.reshape(a * t, 7))
             yield ScenarioTracks(
                 dataset=scalars["dataset"][i], scenario_id=scalars["scenario_id"][i],
                 current_index=scalars["current_index"][i],
                 track_id=row("track_id", i).astype(np.int64),
                 object_type=row("object_type", i).astype(np.int8),
-                states=row("states", i).astype(np.float64).reshape(a, t, 7),
+                states=states,
                 valid=row("valid", i).astype(np.bool_).reshape(a, t),
                 tracks_to_predict=row("tracks_to_predict", i).astype(np.int32),
                 difficulty=row("difficulty", i).astype(np.int8),

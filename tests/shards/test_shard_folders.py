@@ -185,8 +185,14 @@ def test_arrow_shard_of_another_schema_is_refused(tmp_path: Path, converted: dic
 
 
 def test_ground_truth_of_an_arrow_folder(converted: dict[str, Path]) -> None:
-    """Scoring reads the tracks tables beside the shards (always Parquet): the same for every shard format."""
+    """Scoring reads the tracks tables beside the shards (Arrow IPC beside Arrow shards, Parquet beside the
+    others): the same for every shard format."""
     from kemp_metrics.ground_truth import load_scenario_tracks
+
+    assert sorted(p.name for p in converted["arrow"].glob("tracks-*")) == [
+        "tracks-00000-of-00002.arrow", "tracks-00001-of-00002.arrow"]
+    assert sorted(p.name for p in converted["npz"].glob("tracks-*")) == [
+        "tracks-00000-of-00002.parquet", "tracks-00001-of-00002.parquet"]
 
     want = load_scenario_tracks([converted["parquet"]])
     got = load_scenario_tracks([converted["arrow"]])
