@@ -782,7 +782,7 @@ def _commit(out: Path, staging: Path, summary: ConversionSummary, config: Vector
     old_manifest = out / MANIFEST
     if old_manifest.exists():
         old_manifest.unlink()  # from here the folder is visibly incomplete until the new manifest lands
-    for pattern in [f"part-*-of-*{ext}" for ext in EXTENSION.values()] + ["tracks-*-of-*.parquet", "tracks-*-of-*.arrow"]:
+    for pattern in [f"{kind}-*-of-*{ext}" for kind in ("part", "tracks") for ext in EXTENSION.values()]:
         for old in out.glob(pattern):
             old.unlink()
     for src in summary.sources:
