@@ -19,15 +19,16 @@ CURRENT = 10
 DT = 0.1
 
 
-def _lane_paths(rng: np.random.Generator, num_points: int) -> list[np.ndarray]:
-    """Lane centre polylines (x, y) at ~0.5 m spacing, about num_points points in all."""
+def _lane_paths(rng: np.random.Generator, num_points: int, extent: float) -> list[np.ndarray]:
+    """Lane centre polylines (x, y) at ~0.5 m spacing, about num_points points in all, starting within
+    +-extent metres of the origin."""
     paths = []
     total = 0
     while total < num_points:
         kind = rng.integers(0, 3)
-        length = rng.uniform(40, 160)
+        length = rng.uniform(20, 80)
         n = max(int(length / 0.5), 4)
-        start = rng.uniform(-150, 150, size=2)
+        start = rng.uniform(-extent, extent, size=2)
         heading = rng.uniform(-np.pi, np.pi)
         s = np.arange(n) * 0.5
         if kind == 0:  # straight
@@ -56,7 +57,11 @@ def make_scenario(seed: int, *, num_tracks: int = 80, num_map_points: int = 20_0
     sc.timestamps_seconds.extend((np.arange(NUM_STEPS) * DT).tolist())
     sc.current_time_index = CURRENT
 
-    lanes = _lane_paths(rng, int(num_map_points * 0.6))
+    # A third of the points on lane centres, the rest on the road line and the road edge beside each lane, all at
+    # the ~0.5 m spacing of real WOMD polylines (so they split into 20-point segments as real maps do).
+    # A smaller map covers a smaller area (the full 20,000 points: +-150 m, about a WOMD scenario's).
+    extent = 150.0 * min(1.0, np.sqrt(num_map_points / 20_000))
+    lanes = _lane_paths(rng, int(num_map_points / 3), extent)
     fid = 100
     lane_ids = []
     for i, xy in enumerate(lanes):
@@ -87,14 +92,14 @@ def make_scenario(seed: int, *, num_tracks: int = 80, num_map_points: int = 20_0
             fid += 1
             line = getattr(g, member)
             line.type = int(rng.integers(0, 9 if member == "road_line" else 3))
-            for x, y in (xy + side * normal)[::2]:
+            for x, y in xy + side * normal:
                 _point(line.polyline.add(), x, y, z)
     for member, n in (("crosswalk", 2), ("speed_bump", 1), ("driveway", 1)):
         for _ in range(n):
             g = sc.map_features.add()
             g.id = fid
             fid += 1
-            cx, cy = rng.uniform(-100, 100, 2)
+            cx, cy = rng.uniform(-extent, extent, 2) * (2 / 3)
             w, h, a = rng.uniform(3, 12), rng.uniform(2, 5), rng.uniform(-np.pi, np.pi)
             corners = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2
             rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])

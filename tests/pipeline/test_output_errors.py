@@ -59,10 +59,11 @@ def test_file_size_limit(tmp_path: Path, workers: str) -> None:
 
 @pytest.fixture
 def tiny_disk(tmp_path: Path) -> Iterator[Path]:
-    """A 400 kB tmpfs (root only; skipped where mounting is not allowed)."""
+    """A 600 kB tmpfs (root only; skipped where mounting is not allowed): one conversion of the fixtures
+    fits, two do not."""
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(mnt)], capture_output=True,
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True,
                       check=False).returncode != 0:
         pytest.skip("cannot mount a small tmpfs here (needs root); the file-size-limit test covers the write path")
     try:
@@ -73,7 +74,7 @@ def tiny_disk(tmp_path: Path) -> Iterator[Path]:
 
 def test_full_disk_leaves_the_previous_output_intact(tiny_disk: Path) -> None:
     out = tiny_disk / "out"
-    convert_womd([FIXTURES], out)  # ~350 kB: fits
+    convert_womd([FIXTURES], out)  # ~390 kB: fits
     _intact(out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     line = _one_line_error(_cli(out, "--overwrite", "--workers", "2"))

@@ -26,7 +26,14 @@ from kemp_data.scene import ObjectType  # noqa: E402
 from kemp_viz import VizError, style  # noqa: E402
 from kemp_viz.load import load_scene_views  # noqa: E402
 from kemp_viz.predictions import read_scenario_predictions  # noqa: E402
-from kemp_viz.render import RenderOptions, box_corners, render_grid, render_scenario, save_figure  # noqa: E402
+from kemp_viz.render import (  # noqa: E402
+    RenderOptions,
+    _focus,
+    box_corners,
+    render_grid,
+    render_scenario,
+    save_figure,
+)
 from kemp_viz.scene_view import SceneView  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -56,6 +63,8 @@ def check_picture(tmp_path: Path, view: SceneView, preds_file: Path | None = Non
     """Render `view` (with the predictions file) to PNG and check its pixels; → how many points were checked."""
     preds = read_scenario_predictions(preds_file, [view])[0] if preds_file else None
     fig = render_scenario(view, preds, options)
+    # With options.tracks only those targets get their future and predictions drawn: check only those.
+    view, preds = _focus(view, preds, options)
     img = read_png(save_figure(fig, tmp_path / f"{name}.png"))
     side = round(options.size_in * options.dpi)
     assert img.shape[:2] == (side, side)
