@@ -148,6 +148,33 @@ def _all_finite(a: np.ndarray) -> bool:
     return int(_count_nonfinite(a.reshape(-1).view(uint), exponent)) == 0
 
 
+@njit
+def _within(a, lo, hi):
+    """lo <= a <= hi everywhere (1-D integer array): one pass, no temporaries (a scene has ~20 such checks;
+    the numpy expression costs ~10 us each, this ~0.3 us)."""
+    for i in range(a.shape[0]):
+        if a[i] < lo or a[i] > hi:
+            return False
+    return True
+
+
+@njit
+def _non_decreasing(a):
+    for i in range(1, a.shape[0]):
+        if a[i] < a[i - 1]:
+            return False
+    return True
+
+
+@njit
+def _distinct(a):
+    s = np.sort(a)
+    for i in range(1, s.shape[0]):
+        if s[i] == s[i - 1]:
+            return False
+    return True
+
+
 # Code ranges of the enums, looked up once (iterating an enum costs microseconds, per check).
 _MAP_KIND_MIN, _MAP_KIND_MAX = int(min(MapKind)), int(max(MapKind))
 _POLYLINE_TYPE_MAX = int(max(PolylineType))
@@ -198,7 +225,7 @@ class Ragged:
     def validate(self, where: str, n: int) -> None:
         _check_array(where, "ragged offsets", self.offsets, np.int64, (n + 1,))
         _check_array(where, "ragged values", self.values, np.int64, (None,))
-        _check(self.offsets[0] == 0 and bool(np.all(np.diff(self.offsets) >= 0)), where, "ragged offsets not monotone")
+        _check(self.offsets[0] == 0 and _non_decreasing(self.offsets), where, "ragged offsets not monotone")
         _check(int(self.offsets[-1]) == len(self.values), where, "ragged offsets do not match the values")
 
 
@@ -232,8 +259,8 @@ class Tracks:
         _check_array(where, "size", self.size, np.float32, (a, t, 3))
         _check_array(where, "heading", self.heading, np.float32, (a, t))
         _check_array(where, "velocity", self.velocity, np.float32, (a, t, 2))
-        _check(len(np.unique(self.ids)) == a, where, "track ids are not unique")
-        _check(bool(np.all((self.object_type >= 0) & (self.object_type <= 4))), where, "unknown object type code")
+        _check(_distinct(self.ids), where, "track ids are not unique")
+        _check(_within(self.object_type, 0, 4), where, "unknown object type code")
         for name, arr in (("position", self.position), ("size", self.size), ("heading", self.heading),
                           ("velocity", self.velocity)):
             if _all_finite(arr):  # the common case, checked without masking
@@ -301,11 +328,9 @@ class MapFeatures:
         _check_array(where, "speed_limit_mph", self.speed_limit_mph, np.float32, (f,))
         _check(self.point_offsets[0] == 0 and int(self.point_offsets[-1]) == len(self.points), where,
                "map point offsets do not match the points")
-        _check(bool(np.all(np.diff(self.point_offsets) >= 0)), where, "map point offsets not monotone")
-        _check(bool(np.all((self.kind >= _MAP_KIND_MIN) & (self.kind <= _MAP_KIND_MAX))), where,
-               "unknown map kind code")
-        _check(bool(np.all((self.polyline_type >= 0) & (self.polyline_type <= _POLYLINE_TYPE_MAX))), where,
-               "unknown map polyline type code")
+        _check(_non_decreasing(self.point_offsets), where, "map point offsets not monotone")
+        _check(_within(self.kind, _MAP_KIND_MIN, _MAP_KIND_MAX), where, "unknown map kind code")
+        _check(_within(self.polyline_type, 0, _POLYLINE_TYPE_MAX), where, "unknown map polyline type code")
         if not _all_finite(self.points):
             i = int(np.searchsorted(self.point_offsets, np.argwhere(~np.isfinite(self.points))[0, 0], "right") - 1)
             raise SceneError(f"{where}: map feature id {self.ids[i]} has a non-finite point")
@@ -333,8 +358,8 @@ class TrafficSignals:
         _check_array(where, "signal lane_id", self.lane_id, np.int64, (s,))
         _check_array(where, "signal state", self.state, np.int8, (s,))
         _check_array(where, "signal stop_point", self.stop_point, np.float64, (s, 3))
-        _check(bool(np.all((self.step >= 0) & (self.step < num_steps))), where, "signal step out of range")
-        _check(bool(np.all((self.state >= 0) & (self.state <= 8))), where, "unknown signal state code")
+        _check(_within(self.step, 0, num_steps - 1), where, "signal step out of range")
+        _check(_within(self.state, 0, 8), where, "unknown signal state code")
         if not _all_finite(self.stop_point):  # stop points go into the samples
             i = int(np.argwhere(~np.isfinite(self.stop_point))[0, 0])
             raise SceneError(f"{where}: signal of lane id {self.lane_id[i]} at step {self.step[i]} has a non-finite "
@@ -380,9 +405,9 @@ class Scene:
         _check_array(w, "tracks_to_predict", self.tracks_to_predict, np.int32, (n,))
         _check_array(w, "predict_difficulty", self.predict_difficulty, np.int8, (n,))
         a = self.tracks.num_tracks
-        _check(bool(np.all((self.tracks_to_predict >= 0) & (self.tracks_to_predict < a))), w,
+        _check(_within(self.tracks_to_predict, 0, a - 1), w,
                f"tracks_to_predict index outside 0..{a - 1}")
-        _check(len(np.unique(self.tracks_to_predict)) == n, w, "tracks_to_predict lists a track twice")
+        _check(_distinct(self.tracks_to_predict), w, "tracks_to_predict lists a track twice")
         _check(-1 <= self.sdc_index < a, w, f"sdc index {self.sdc_index} outside -1..{a - 1}")
         _check_array(w, "objects_of_interest", self.objects_of_interest, np.int64, (None,))
         self.map.validate(w)
@@ -395,7 +420,7 @@ class Scene:
         _check_array(w, "track_category", self.track_category, np.int8, (None,))
         _check(len(self.track_category) in (0, a), w,
                f"track_category has {len(self.track_category)} entries for {a} tracks")
-        _check(bool(np.all((self.track_category >= 0) & (self.track_category <= _TRACK_CATEGORY_MAX))), w,
+        _check(_within(self.track_category, 0, _TRACK_CATEGORY_MAX), w,
                "unknown track category code")
         if self.track_names:
             _check(len(set(self.track_names)) == a, w, "track_names are not unique")
