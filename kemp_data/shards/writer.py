@@ -115,16 +115,18 @@ class ShardWriter:
         self.rows = 0
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self._row_group_size = row_group_size
-        self._pending: list[pa.RecordBatch] = []
+        # Column arrays of the samples not written yet, one part per `write` (every format); turned into Arrow
+        # once per row group: one concatenation per column instead of a record batch per scene plus a copy
+        # to combine them.
+        self._parts: dict[str, list[np.ndarray]] = {name: [] for name in COLUMNS}
         self._pending_rows = 0
-        self._npz_parts: dict[str, list[np.ndarray]] = {name: [] for name in COLUMNS}
         self._writer: pq.ParquetWriter | None = None
         self._ipc: ipc.RecordBatchFileWriter | None = None
         if fmt == "arrow":
             # IPC *file* format (Feather v2): a footer indexes the record batches, so readers can memory-map it
             # and read any batch alone. No threads: one shard is one worker's job.
             self._ipc = ipc.new_file(str(self._tmp), self.schema, options=ipc.IpcWriteOptions(
-                compression=pa.Codec(ARROW_CODEC), use_threads=False))
+                compression=pa.Codec(ARROW_CODEC) if ARROW_CODEC else None, use_threads=False))
         elif fmt == "parquet":
             self._writer = pq.ParquetWriter(
                 self._tmp, self.schema, compression="zstd", compression_level=compression_level,
@@ -137,26 +139,27 @@ class ShardWriter:
         if n == 0:
             return
         self.rows += n
-        if self.fmt == "npz":
-            for name in COLUMNS:
-                self._npz_parts[name].append(batch[name])
-            return
-        self._pending.append(to_arrow(batch, self.schema))
+        for name in COLUMNS:
+            self._parts[name].append(batch[name])
         self._pending_rows += n
-        if self._pending_rows >= self._row_group_size:
+        if self.fmt != "npz" and self._pending_rows >= self._row_group_size:
             self._flush()
 
+    def _take(self) -> dict[str, np.ndarray]:
+        parts, self._parts, self._pending_rows = self._parts, {name: [] for name in COLUMNS}, 0
+        return {name: p[0] if len(p) == 1 else np.concatenate(p) for name, p in parts.items()}
+
     def _flush(self) -> None:
-        if self._pending and self._writer is not None:
-            self._writer.write_table(pa.Table.from_batches(self._pending, self.schema),
-                                     row_group_size=self._row_group_size)
-        elif self._pending and self._ipc is not None:
-            # The Parquet writer's grouping: what is pending, cut into runs of `row_group_size` rows (the last
-            # one shorter), one record batch each.
-            table = pa.Table.from_batches(self._pending, self.schema).combine_chunks()
-            for batch in table.to_batches(max_chunksize=self._row_group_size):
-                self._ipc.write_batch(batch)
-        self._pending, self._pending_rows = [], 0
+        """Write what is pending, cut into runs of `row_group_size` rows (the last one shorter): Parquet row
+        groups, or one Arrow record batch each."""
+        if not self._pending_rows:
+            return
+        batch = to_arrow(self._take(), self.schema)
+        if self._writer is not None:
+            self._writer.write_batch(batch, row_group_size=self._row_group_size)
+        elif self._ipc is not None:
+            for start in range(0, batch.num_rows, self._row_group_size):
+                self._ipc.write_batch(batch.slice(start, self._row_group_size))
 
     def close(self) -> None:
         """Finish the file and rename it to its final name."""
@@ -186,11 +189,11 @@ class ShardWriter:
         # np.savez stamps the current time into the zip; write the archive with a fixed date instead so the
         # same input always gives the same bytes.
         shapes = columns(self.config)
+        data = self._take() if self.rows else {}
         with zipfile.ZipFile(self._tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             for name in COLUMNS:
                 dtype, shape = shapes[name]
-                parts = self._npz_parts[name]
-                a = np.concatenate(parts) if parts else np.zeros((0, *shape), dtype)
+                a = data[name] if self.rows else np.zeros((0, *shape), dtype)
                 buf = io.BytesIO()
                 np.lib.format.write_array(buf, np.ascontiguousarray(a), allow_pickle=False)
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
