@@ -81,7 +81,7 @@ def select_targets(scene: Scene, config: VectorizeConfig) -> tuple[np.ndarray, i
     if config.target_types:
         idx = idx[np.isin(scene.tracks.object_type[idx], [int(t) for t in config.target_types])]
     keep = valid_now[idx]
-    skipped = int((~keep).sum()) if config.targets == "tracks_to_predict" else 0
+    skipped = len(keep) - int(np.count_nonzero(keep)) if config.targets == "tracks_to_predict" else 0
     return idx[keep], skipped
 
 
@@ -109,10 +109,18 @@ def _columns(config: VectorizeConfig) -> dict[str, tuple[np.dtype, tuple[int, ..
 
 
 def _window(scene: Scene, start: int, length: int) -> tuple[np.ndarray, np.ndarray]:
-    """Step indices start..start+length-1 clipped to the scene, and which of them exist."""
+    """Step indices start..start+length-1 clipped to the scene, and which of them exist (read-only arrays,
+    shared by every scene of the same length)."""
+    return _window_of(start, length, scene.tracks.num_steps)
+
+
+@functools.lru_cache(maxsize=64)
+def _window_of(start: int, length: int, num_steps: int) -> tuple[np.ndarray, np.ndarray]:
     steps = np.arange(start, start + length)
-    exists = (steps >= 0) & (steps < scene.tracks.num_steps)
-    return np.clip(steps, 0, scene.tracks.num_steps - 1), exists
+    exists = (steps >= 0) & (steps < num_steps)
+    steps = np.clip(steps, 0, num_steps - 1)
+    steps.flags.writeable = exists.flags.writeable = False
+    return steps, exists
 
 
 def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig) -> dict[str, np.ndarray]:
