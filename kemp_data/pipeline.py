@@ -41,7 +41,7 @@ from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.reader import MANIFEST
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, columns
-from kemp_data.shards.tracks import ScenarioTracks, TracksWriter, tracks_name
+from kemp_data.shards.tracks import TracksWriter, tracks_name
 from kemp_data.shards.writer import EXTENSION, FORMATS, ShardWriter, crc32c_file, shard_name
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
@@ -368,7 +368,7 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                 for scene in scenes:  # type: ignore[arg-type]
                     batch, skipped = vectorize_scene(scene, job.config)
                     writer.write(batch)
-                    twriter.write(ScenarioTracks.from_scene(scene))
+                    twriter.write_scene(scene)
                     scenarios += 1
                     samples += len(batch["track_id"])
                     skipped_targets += skipped

@@ -14,6 +14,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -48,13 +49,7 @@ class ScenarioTracks:
     def from_scene(scene: Scene) -> ScenarioTracks:
         """Keep the tracks valid at the current step, the prediction targets and the SDC."""
         tr = scene.tracks
-        keep = tr.valid[:, scene.current_index].copy()
-        keep[scene.tracks_to_predict] = True
-        if scene.sdc_index >= 0:
-            keep[scene.sdc_index] = True
-        idx = np.flatnonzero(keep)
-        new_index = np.full(tr.num_tracks, -1, np.int64)
-        new_index[idx] = np.arange(len(idx))
+        idx, new_index = _kept(scene)
         states = np.empty((len(idx), tr.num_steps, len(STATE_FEATURES)))
         _gather_states(idx, tr.position, tr.size, tr.heading, tr.velocity, states)
         return ScenarioTracks(
@@ -65,6 +60,20 @@ class ScenarioTracks:
             sdc_index=int(new_index[scene.sdc_index]) if scene.sdc_index >= 0 else -1,
             track_name=tuple(scene.track_names[i] for i in idx) if scene.track_names else (),
         )
+
+
+def _kept(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the tracks a tracks table keeps (valid now, targets, the SDC), and each track's new index
+    (-1: dropped)."""
+    tr = scene.tracks
+    keep = tr.valid[:, scene.current_index].copy()
+    keep[scene.tracks_to_predict] = True
+    if scene.sdc_index >= 0:
+        keep[scene.sdc_index] = True
+    idx = np.flatnonzero(keep)
+    new_index = np.full(tr.num_tracks, -1, np.int64)
+    new_index[idx] = np.arange(len(idx))
+    return idx, new_index
 
 
 @njit
@@ -105,6 +114,24 @@ def _split_states(states, xy, rest):
         xy[i, 1] = states[i, 1]
         for k in range(5):
             rest[i, k] = states[i, 2 + k]
+
+
+@njit
+def _gather_split(idx, position, size, heading, velocity, xy, rest):
+    """What `_gather_states` then `_split_states` give, in one pass: xy (A * T, 2) float64, rest (A * T, 5)
+    float32 of tracks idx (A,)."""
+    t_n = position.shape[1]
+    for a in range(len(idx)):
+        j = idx[a]
+        for t in range(t_n):
+            r = a * t_n + t
+            xy[r, 0] = position[j, t, 0]
+            xy[r, 1] = position[j, t, 1]
+            rest[r, 0] = size[j, t, 0]
+            rest[r, 1] = size[j, t, 1]
+            rest[r, 2] = heading[j, t]
+            rest[r, 3] = velocity[j, t, 0]
+            rest[r, 4] = velocity[j, t, 1]
 
 
 @njit
@@ -156,8 +183,26 @@ def tracks_name(shard_file: str) -> str:
     return "tracks-" + stem[len("part-"):] + (".arrow" if ext == "arrow" else ".parquet")
 
 
+class _Row(NamedTuple):
+    """One scenario's row as the writer holds it until the next flush (states split by dtype, flat)."""
+
+    dataset: str
+    scenario_id: str
+    current_index: int
+    num_steps: int
+    track_id: np.ndarray
+    object_type: np.ndarray
+    xy: np.ndarray  # (A * T, 2) float64
+    rest: np.ndarray  # (A * T, 5) float32
+    valid: np.ndarray  # (A * T,) bool
+    tracks_to_predict: np.ndarray
+    difficulty: np.ndarray
+    sdc_index: int
+    track_name: tuple[str, ...]
+
+
 class TracksWriter:
-    """Collects ScenarioTracks rows and writes them under a temporary name, renamed on close. A path ending in
+    """Collects scenario rows and writes them under a temporary name, renamed on close. A path ending in
     `.arrow` gets an Arrow IPC file, any other a Parquet file (the same schema)."""
 
     def __init__(self, path: Path) -> None:
@@ -170,10 +215,30 @@ class TracksWriter:
         else:
             self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", compression_level=ZSTD_LEVEL,
                                             use_dictionary=["dataset"], write_statistics=_STATISTICS)
-        self._rows: list[ScenarioTracks] = []
+        self._rows: list[_Row] = []
 
     def write(self, st: ScenarioTracks) -> None:
-        self._rows.append(st)
+        a, t = st.valid.shape
+        xy, rest = np.empty((a * t, 2)), np.empty((a * t, 5), np.float32)
+        _split_states(np.ascontiguousarray(st.states, np.float64).reshape(a * t, 7), xy, rest)
+        self._add(_Row(st.dataset, st.scenario_id, st.current_index, t, st.track_id, st.object_type, xy, rest,
+                       st.valid.reshape(-1), st.tracks_to_predict, st.difficulty, st.sdc_index, st.track_name))
+
+    def write_scene(self, scene: Scene) -> None:
+        """`write(ScenarioTracks.from_scene(scene))` without building the float64 states in between."""
+        tr = scene.tracks
+        idx, new_index = _kept(scene)
+        n = len(idx) * tr.num_steps
+        xy, rest = np.empty((n, 2)), np.empty((n, 5), np.float32)
+        _gather_split(idx, tr.position, tr.size, tr.heading, tr.velocity, xy, rest)
+        self._add(_Row(scene.dataset, scene.scenario_id, scene.current_index, tr.num_steps, tr.ids[idx],
+                       tr.object_type[idx], xy, rest, tr.valid[idx].reshape(-1),
+                       new_index[scene.tracks_to_predict].astype(np.int32), scene.predict_difficulty,
+                       int(new_index[scene.sdc_index]) if scene.sdc_index >= 0 else -1,
+                       tuple(scene.track_names[i] for i in idx) if scene.track_names else ()))
+
+    def _add(self, row: _Row) -> None:
+        self._rows.append(row)
         if len(self._rows) >= 64:
             self._flush()
 
@@ -184,30 +249,26 @@ class TracksWriter:
         names = [list(x.track_name) for x in r]
         name_offsets = np.zeros(len(r) + 1, np.int32)
         np.cumsum([len(x) for x in names], out=name_offsets[1:])
-        states = np.concatenate([x.states.reshape(-1, 7) for x in r])
-        xy, rest = np.empty((len(states), 2)), np.empty((len(states), 5), np.float32)
-        _split_states(states, xy, rest)
         step_offsets = np.zeros(len(r) + 1, np.int32)
-        np.cumsum([x.valid.size for x in r], out=step_offsets[1:])
+        np.cumsum([len(x.valid) for x in r], out=step_offsets[1:])
         cols = [
             pa.array([x.dataset for x in r], pa.string()),
             pa.array([x.scenario_id for x in r], pa.string()),
             pa.array([x.current_index for x in r], pa.int32()),
             pa.array([len(x.track_id) for x in r], pa.int32()),
-            pa.array([x.valid.shape[1] for x in r], pa.int32()),
+            pa.array([x.num_steps for x in r], pa.int32()),
             _list_array([x.track_id for x in r], np.int64, pa.int64()),
             _list_array([x.object_type for x in r], np.int8, pa.int8()),
-            _list_of(step_offsets * 2, xy.reshape(-1), pa.float64()),
-            _list_of(step_offsets * 5, rest.reshape(-1), pa.float32()),
-            _list_of(step_offsets, np.concatenate([x.valid.reshape(-1) for x in r]), pa.bool_()),
+            _list_of(step_offsets * 2, np.concatenate([x.xy for x in r]).reshape(-1), pa.float64()),
+            _list_of(step_offsets * 5, np.concatenate([x.rest for x in r]).reshape(-1), pa.float32()),
+            _list_of(step_offsets, np.concatenate([x.valid for x in r]), pa.bool_()),
             _list_array([x.tracks_to_predict for x in r], np.int32, pa.int32()),
             _list_array([x.difficulty for x in r], np.int8, pa.int8()),
             pa.array([x.sdc_index for x in r], pa.int32()),
             pa.ListArray.from_arrays(pa.array(name_offsets, pa.int32()),
                                      pa.array([n for x in names for n in x], pa.string())),
         ]
-        table = pa.Table.from_arrays(cols, schema=SCHEMA)
-        self._writer.write_table(table)
+        self._writer.write_table(pa.Table.from_arrays(cols, schema=SCHEMA))
         self._rows = []
 
     def close(self) -> None:

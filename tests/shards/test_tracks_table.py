@@ -70,3 +70,15 @@ def test_tracks_file_names_follow_the_shard_format() -> None:
     assert tracks_name("part-00003-of-00016.npz") == "tracks-00003-of-00016.parquet"
     assert tracks_name("part-00003-of-00016.arrow") == "tracks-00003-of-00016.arrow"
     assert SCHEMA.field("states_xy").metadata[b"features"] == b"x,y"
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".arrow"])
+def test_writing_a_scene_is_writing_its_tracks(womd_fixture_files: list[Path], tmp_path: Path, suffix: str) -> None:
+    """TracksWriter.write_scene (the converters' path) writes the bytes write(ScenarioTracks.from_scene) does."""
+    scenes = [r.scene for f in womd_fixture_files for r in read_womd_file(f)]
+    a, b = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
+    with TracksWriter(a) as wa, TracksWriter(b) as wb:
+        for scene in scenes:
+            wa.write_scene(scene)
+            wb.write(ScenarioTracks.from_scene(scene))
+    assert a.read_bytes() == b.read_bytes()
