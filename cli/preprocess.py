@@ -44,8 +44,8 @@ def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
         click.option("--max-signals", default=16, show_default=True, help="Nearest signalized lanes per sample."),
         click.option("--format", "fmt", type=click.Choice(["parquet", "npz", "arrow"]), default="parquet",
                      show_default=True,
-                     help="Shard file format: parquet, npz, or arrow (Arrow IPC / Feather v2, zstd: the fastest "
-                          "to write, memory-mappable)."),
+                     help="Shard file format: parquet (zstd), npz, or arrow (Arrow IPC / Feather v2, lz4: the "
+                          "fastest to write and to read, memory-mappable)."),
         click.option("--overwrite", is_flag=True, help="Replace an existing shard folder."),
         click.option("--skip-corrupt", is_flag=True,
                      help="Skip corrupt or truncated records (and report how many) instead of stopping."),

@@ -1,4 +1,4 @@
-"""Shard writers: Parquet (default: fixed-size list columns, zstd), Arrow IPC files (the same schema, zstd
+"""Shard writers: Parquet (default: fixed-size list columns, zstd), Arrow IPC files (the same schema, lz4
 buffer compression; memory-mappable) and NPZ, written under a temporary name and renamed only when complete,
 so a crash never leaves a file that looks done."""
 
@@ -27,9 +27,10 @@ EXTENSION = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}
 # bench/bench_womd_convert.py's data), far inside the 0.5 budget.
 ZSTD_LEVEL = -1
 
-# Buffer compression of the Arrow IPC shards: zstd at pyarrow's default level (bench/bench_womd_convert.py: +18%
-# scenarios per CPU-second end to end over Parquet shards, samples shards ~1% larger).
-ARROW_CODEC = "zstd"
+# Buffer compression of the Arrow IPC shards: lz4, the fastest codec of the format, to write (samples shard 0.59
+# instead of 0.93 ms per realistic scenario with zstd) and to read; ~11% more bytes than zstd on the real
+# WOMD scenario (bench/bench_womd_convert.py). The format exists for speed; Parquet is the compact one.
+ARROW_CODEC = "lz4"
 
 
 def shard_name(index: int, total: int, fmt: str) -> str:
@@ -126,7 +127,7 @@ class ShardWriter:
             # IPC *file* format (Feather v2): a footer indexes the record batches, so readers can memory-map it
             # and read any batch alone. No threads: one shard is one worker's job.
             self._ipc = ipc.new_file(str(self._tmp), self.schema, options=ipc.IpcWriteOptions(
-                compression=pa.Codec(ARROW_CODEC) if ARROW_CODEC else None, use_threads=False))
+                compression=pa.Codec(ARROW_CODEC), use_threads=False))
         elif fmt == "parquet":
             self._writer = pq.ParquetWriter(
                 self._tmp, self.schema, compression="zstd", compression_level=compression_level,
