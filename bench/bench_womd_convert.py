@@ -1,9 +1,10 @@
 """Benchmark: WOMD parsing and conversion throughput, shard size and peak memory, side by side.
 
-    python bench/bench_womd_convert.py [--scenarios 64] [--files 2] [--workdir DIR] [--json FILE]
+    python bench/bench_womd_convert.py [--scenarios 64] [--files 2] [--workdir DIR] [--json FILE] [--real FILE]
 
-Generates realistic synthetic scenarios (80 tracks x 91 steps, ~20,000 map points, like real WOMD) with
-kemp's own generator, then measures on the same files, one process, one core, as CPU seconds of this
+Generates realistic synthetic scenarios (80 tracks x 91 steps, ~20,000 map points at 0.5 m in ~210 features,
+~1 MB each, like the real WOMD scenario: 83 tracks, 20,000 points, 254 features, 0.95 MB) with kemp's own
+generator, then measures on the same files, one process, one core, as CPU seconds of this
 process (the per-core cost; wall time is shown too, but other processes on the machine disturb it):
   - framing only: TFRecord read + both CRC-32C checks (MB/s)
   - protobuf parse: `Scenario.FromString` (upb) of every record, no field access (MB/s): the yardstick; every
@@ -12,7 +13,9 @@ process (the per-core cost; wall time is shown too, but other processes on the m
   - naive extraction: protobuf parse + per-field attribute access into lists, as MTR/ScenarioNet do
   - end to end: kemp-preprocess (numba decoder with Parquet shards and with `--format arrow`, interleaved; the
     protobuf decoder), scenarios/s and samples/s
-  - where the end-to-end time goes, per scenario (framing, decode, Scene, vectorize, shard, tracks table)
+  - end to end on the real WOMD scenario of shared/data repeated --scenarios times (Parquet and Arrow shards)
+  - where the end-to-end time goes, per scenario (framing, decode, Scene, vectorize, shard, tracks table), for
+    Parquet and for Arrow shards
   - bytes on disk per sample, shard bytes / raw TFRecord bytes (Parquet and Arrow shards, tracks included)
   - peak RSS of a conversion of 1, 2 and 4 files in a fresh process (memory flat in the number of files)
   - the load average at the start and end of the timed part (other processes share the cores)
@@ -32,6 +35,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+REAL_SCENARIO = ROOT.parent / "shared" / "data" / "womd" / "motion_data_one_scenario.tfrecord"
 
 
 def _generate(workdir: Path, scenarios: int, files: int) -> list[Path]:
@@ -60,12 +64,12 @@ def _timeit(fn, repeat: int = 3) -> tuple[float, float]:  # noqa: ANN001
     return wall, cpu
 
 
-def _breakdown(files: list[Path], out: Path, repeat: int = 2) -> dict[str, float]:
-    """CPU ms per scenario of each step of a conversion, run as the pipeline runs them (one scene at a time,
-    one shard and one tracks table per file); the best of `repeat` runs."""
+def _breakdown(files: list[Path], out: Path, fmt: str, repeat: int = 2) -> dict[str, float]:
+    """CPU ms per scenario of each step of a conversion to `fmt` shards, run as the pipeline runs them (one
+    scene at a time, one shard and one tracks table per file); the best of `repeat` runs."""
     from kemp_data.io.tfrecord import ReadStats, read_tfrecord
-    from kemp_data.shards.tracks import ScenarioTracks, TracksWriter
-    from kemp_data.shards.writer import ShardWriter
+    from kemp_data.shards.tracks import TracksWriter, tracks_name
+    from kemp_data.shards.writer import ShardWriter, shard_name
     from kemp_data.vectorize.config import VectorizeConfig
     from kemp_data.vectorize.sample import vectorize_scene
     from kemp_data.womd._wire import decode_scenario_arrays
@@ -80,8 +84,8 @@ def _breakdown(files: list[Path], out: Path, repeat: int = 2) -> dict[str, float
         n = 0
         start = clock()
         for i, f in enumerate(files):
-            with ShardWriter(out / f"part-{i}.parquet", config) as shard, \
-                    TracksWriter(out / f"tracks-{i}.parquet") as tw:
+            name = shard_name(i, len(files), fmt)
+            with ShardWriter(out / name, config, fmt) as shard, TracksWriter(out / tracks_name(name)) as tw:
                 records = iter(read_tfrecord(f, stats=ReadStats()))
                 while True:
                     c0 = clock()
@@ -99,7 +103,7 @@ def _breakdown(files: list[Path], out: Path, repeat: int = 2) -> dict[str, float
                     c4 = clock()
                     shard.write(batch)
                     c5 = clock()
-                    tw.write(ScenarioTracks.from_scene(scene))
+                    tw.write_scene(scene)
                     c6 = clock()
                     acc["decode"] += c2 - c1
                     acc["Scene"] += c3 - c2
@@ -113,6 +117,31 @@ def _breakdown(files: list[Path], out: Path, repeat: int = 2) -> dict[str, float
         per = {k: 1e3 * v / n for k, v in acc.items()}
         if not best or per["total"] < best["total"]:
             best = per
+    return best
+
+
+def _real_rows(real: Path, n: int, workdir: Path, tmp: Path) -> dict[str, tuple[float, float, int, int]]:
+    """End to end on a real scenario repeated n times (both shard formats, interleaved, best of 3): name ->
+    (wall s, CPU s, samples, scenarios). Empty where the file is absent."""
+    from kemp_data.io.tfrecord import encode_record, read_tfrecord
+    from kemp_data.womd import convert_womd
+
+    if not real.exists():
+        print(f"(no real scenario at {real}: its rows are left out)")
+        return {}
+    payload = next(iter(read_tfrecord(real))).payload
+    path = workdir / f"real-x{n}.tfrecord"
+    if not path.exists():
+        path.write_bytes(encode_record(payload) * n)
+    best: dict[str, tuple[float, float, int, int]] = {}
+    for _ in range(3):
+        for fmt in ("parquet", "arrow"):
+            t, c = time.perf_counter(), time.process_time()
+            summary = convert_womd([path], tmp / "real", overwrite=True, fmt=fmt)
+            wall, cpu = time.perf_counter() - t, time.process_time() - c
+            name = f"end to end, real scenario x{n}, {fmt}"
+            if name not in best or cpu < best[name][1]:
+                best[name] = (wall, cpu, summary.samples, summary.scenarios)
     return best
 
 
@@ -156,6 +185,9 @@ def main() -> int:
     ap.add_argument("--files", type=int, default=2)
     ap.add_argument("--workdir", type=Path, default=None, help="keep generated data here (default: temp)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    ap.add_argument("--real", type=Path, default=REAL_SCENARIO,
+                    help="a real WOMD file: its first scenario, repeated --scenarios times, is converted too "
+                         "(skipped where absent; default: the shared sample)")
     args = ap.parse_args()
 
     from kemp_data.io.tfrecord import read_tfrecord
@@ -229,7 +261,12 @@ def main() -> int:
     for variant, name in variants.items():
         wall, cpu = timing[variant]
         row(name, (wall, cpu), extra=f"{results[variant].samples / cpu:.0f} samples per CPU-s")
-    breakdown = _breakdown(files, tmp / "breakdown", repeat=3)
+    real = _real_rows(args.real, args.scenarios, workdir, tmp)
+    for name, (wall, cpu, samples, k) in real.items():
+        rows.append({"step": name, "seconds": wall, "cpu_seconds": cpu, "MB_per_s": float("nan"),
+                     "MB_per_cpu_s": float("nan"), "scenarios_per_s": k / wall, "scenarios_per_cpu_s": k / cpu,
+                     "note": f"{samples / cpu:.0f} samples per CPU-s"})
+    breakdown = {fmt: _breakdown(files, tmp / f"breakdown-{fmt}", fmt, repeat=3) for fmt in ("parquet", "arrow")}
     load_end = os.getloadavg()
     parse_row = rows[1]  # its best CPU time over all rounds, those between the end-to-end runs included
     parse_row["cpu_seconds"] = n / parse_rate
@@ -275,8 +312,9 @@ def main() -> int:
     dec = next(r for r in rows if r["step"] == "kemp numba decode -> arrays")
     print(f"\nend to end / bare protobuf parse = {e2e['x_parse']:.2f}; numba decode / bare protobuf parse = "
           f"{dec['x_parse']:.2f} (throughput ratios, per CPU-second)")
-    print("where the end-to-end CPU time goes, ms per scenario (pipeline order, best of 3): "
-          + ", ".join(f"{k} {v:.2f}" for k, v in breakdown.items()))
+    for fmt, steps in breakdown.items():
+        print(f"where the end-to-end CPU time goes with {fmt} shards, ms per scenario (pipeline order, best of 3): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in steps.items()))
     print()
     for fmt, sz in sizes.items():
         print(f"shards ({fmt} + tracks tables): {sz['shard_bytes']:,} bytes for {sz['samples']} samples = "
