@@ -553,12 +553,6 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
     return 0
 
 
-# Rows per payload byte of each counter, the most seen so far in this process: the first guess of the array sizes
-# of the next scenario (see decode_scenario_arrays). Only a guess: the output never depends on it.
-_DENSITY = np.zeros(12)
-_SLACK = 1.125
-
-
 _SPEC = {  # output key: (counter, row shape, dtype)
     "timestamps": (C_TS, (), np.float64),
     "track_id": (C_TRK, (), np.int64),
@@ -596,9 +590,15 @@ def decode_scenario_arrays(payload: bytes, tracks_only: bool = False) -> dict[st
     on the guess.
     """
     cap = (_DENSITY * (len(payload) * _SLACK)).astype(np.int64)
+    absurd = int(cap @ _ROW_BYTES) > _MAX_GUESS_FACTOR * len(payload) + (1 << 20)
+    if absurd:  # an odd scenario before (rows of a few bytes each) made the guess absurd: count first, and
+        cap[:] = 0  # let this scenario's density replace it
     out, cnt = _decode_arrays(payload, cap, tracks_only)
     if len(payload):
-        np.maximum(_DENSITY, cnt / len(payload), out=_DENSITY)
+        if absurd:
+            _DENSITY[:] = cnt / len(payload)
+        else:
+            np.maximum(_DENSITY, cnt / len(payload), out=_DENSITY)
     return out
 
 
@@ -606,6 +606,13 @@ def decode_scenario_arrays(payload: bytes, tracks_only: bool = False) -> dict[st
 # of the next scenario. Only a guess: a scenario denser than any before takes a second pass.
 _DENSITY = np.zeros(12)
 _SLACK = 1.125
+# Bytes of one row of each counter's arrays, and the most the guessed arrays may take per payload byte (real
+# scenarios need ~1.3; rows of a few bytes each, as in fuzzed or odd files, could push a density-based guess
+# to tens of times the payload, which a memory limit on the address space would refuse).
+_ROW_BYTES = np.zeros(12, np.int64)
+for _c, _shape, _dtype in _SPEC.values():
+    _ROW_BYTES[_c] += int(np.prod(_shape, dtype=np.int64)) * np.dtype(_dtype).itemsize
+_MAX_GUESS_FACTOR = 8
 
 
 def _decode_arrays(payload: bytes, cap: np.ndarray, tracks_only: bool) -> tuple[dict[str, Any], np.ndarray]:

@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 
 from kemp_data.womd import _wire
 from kemp_data.womd._wire import _SPEC, _decode_arrays, decode_scenario_arrays
+from kemp_data.womd.synthetic import make_scenario
 
 COUNTERS = sorted({c for c, _, _ in _SPEC.values()})
 
@@ -91,3 +92,21 @@ def test_guess_grows_with_the_densest_scenario_and_a_denser_one_still_decodes(mo
     guess = (_wire._DENSITY * (len(dense) * _wire._SLACK)).astype(np.int64)
     assert counts[_wire.C_PT] == 500 and guess[_wire.C_PT] < 500
     _assert_same(decode_scenario_arrays(dense), want, "denser")
+
+
+def test_an_absurd_guess_is_not_allocated_and_is_forgotten(monkeypatch) -> None:  # noqa: ANN001
+    """After a scenario of 2-byte rows the density guess for a realistic one (1 MB) would be many times its size:
+    it is not allocated (a count pass instead), and the realistic scenario's density replaces it."""
+    monkeypatch.setattr(_wire, "_DENSITY", np.zeros(12))
+    freak = w.scenario(features=[w.map_feature(1, (w.ROAD_LINE, w.f_bytes(2, w.map_point()) * 5000))])
+    decode_scenario_arrays(freak)
+    payload = make_scenario(5, num_tracks=80, num_map_points=20_000).SerializeToString()
+    guess = (_wire._DENSITY * (len(payload) * _wire._SLACK)).astype(np.int64)
+    assert guess @ _wire._ROW_BYTES > _wire._MAX_GUESS_FACTOR * len(payload) + (1 << 20)
+    allocated = []
+    real = _wire._decode_arrays
+    monkeypatch.setattr(_wire, "_decode_arrays", lambda p, cap, t: (allocated.append(cap.copy()), real(p, cap, t))[1])
+    want, counts = real(payload, np.zeros(12, np.int64), False)
+    _assert_same(decode_scenario_arrays(payload), want, "after the freak")
+    assert not allocated[0].any()  # counted first
+    np.testing.assert_array_equal(_wire._DENSITY, counts / len(payload))  # forgotten
