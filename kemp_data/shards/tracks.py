@@ -147,7 +147,7 @@ def _join_states(xy, rest, states):
 # computing them for ~50,000 states per scenario costs more than encoding them.
 _STATISTICS = ["dataset", "scenario_id", "current_index", "num_tracks", "num_steps", "sdc_index"]
 
-# Layout 2 (kemp 0.2): the states in two columns with the dtypes they have in a Scene, x, y float64 and the rest
+# Layout 2 (2026-12-14): the states in two columns with the dtypes they have in a Scene, x, y float64 and the rest
 # float32: 36 instead of 56 bytes per state, ~30% less to compress (bench/bench_shard_writers.py). Layout 1, one
 # float64 `states` column, still reads.
 TRACKS_LAYOUT = 2
