@@ -42,8 +42,10 @@ def _float_columns(schema: pa.Schema) -> dict[str, str]:
 
 def _writers() -> list[tuple[str, object]]:
     def parquet_kemp(t: pa.Table, sink: pa.BufferOutputStream) -> None:
+        # What the writers use: BYTE_STREAM_SPLIT for the samples' float columns (the tracks tables: plain)
+        tracks = (t.schema.metadata or {}).get(b"kemp_table") == b"scenario-tracks"
         pq.write_table(t, sink, compression="zstd", compression_level=-1, use_dictionary=False,
-                       write_statistics=False, column_encoding=_float_columns(t.schema))
+                       write_statistics=False, column_encoding=None if tracks else _float_columns(t.schema))
 
     def parquet_none(t: pa.Table, sink: pa.BufferOutputStream) -> None:
         pq.write_table(t, sink, compression="none", use_dictionary=False, write_statistics=False)
@@ -54,7 +56,7 @@ def _writers() -> list[tuple[str, object]]:
                 w.write_table(t)
         return write
 
-    return [("Parquet, kemp's options (zstd -1, BYTE_STREAM_SPLIT)", parquet_kemp),
+    return [("Parquet, kemp's options (zstd -1; BYTE_STREAM_SPLIT in the samples)", parquet_kemp),
             ("Parquet, uncompressed", parquet_none), ("Arrow IPC, zstd", ipc_with("zstd")),
             ("Arrow IPC, lz4", ipc_with("lz4")), ("Arrow IPC, uncompressed", ipc_with(None))]
 

@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 
 from kemp_data._numba import njit
 from kemp_data.scene import Scene
-from kemp_data.shards.writer import ZSTD_LEVEL
+from kemp_data.shards.writer import ZSTD_LEVEL, arrow_codec
 
 # Feature order of `states`, the one the official WOMD metrics op takes.
 STATE_FEATURES = ("x", "y", "length", "width", "heading", "velocity_x", "velocity_y")
@@ -172,8 +172,6 @@ SCHEMA = pa.schema([
     pa.field("track_name", pa.list_(pa.string()), nullable=False),
 ], metadata={"kemp_table": "scenario-tracks", "kemp_tracks_layout": str(TRACKS_LAYOUT)})
 
-# Arrow IPC tracks files (beside `--format arrow` shards): lz4 buffer compression, the writer's fastest.
-TRACKS_ARROW_CODEC = "lz4"
 
 
 def tracks_name(shard_file: str) -> str:
@@ -211,7 +209,7 @@ class TracksWriter:
         self._writer: pq.ParquetWriter | ipc.RecordBatchFileWriter
         if self.path.suffix == ".arrow":
             self._writer = ipc.new_file(str(self._tmp), SCHEMA, options=ipc.IpcWriteOptions(
-                compression=pa.Codec(TRACKS_ARROW_CODEC), use_threads=False))
+                compression=arrow_codec(), use_threads=False))
         else:
             self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", compression_level=ZSTD_LEVEL,
                                             use_dictionary=["dataset"], write_statistics=_STATISTICS)

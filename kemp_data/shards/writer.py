@@ -27,10 +27,17 @@ EXTENSION = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}
 # bench/bench_womd_convert.py's data), far inside the 0.5 budget.
 ZSTD_LEVEL = -1
 
-# Buffer compression of the Arrow IPC shards: lz4, the fastest codec of the format, to write (samples shard 0.59
-# instead of 0.93 ms per realistic scenario with zstd) and to read; ~11% more bytes than zstd on the real
-# WOMD scenario (bench/bench_womd_convert.py). The format exists for speed; Parquet is the compact one.
+# Buffer compression of the Arrow IPC shards (and their tracks tables): lz4, the fastest codec of the format, to
+# write (samples shard 0.59 instead of 0.93 ms per realistic scenario with zstd) and to read; ~11% more bytes
+# than zstd on the real WOMD scenario (bench/bench_womd_convert.py). Level -4 is LZ4's acceleration 4: 0.37
+# instead of 0.52 ms to compress a realistic scenario's samples, for 6% more bytes (its tracks: 0.20 instead
+# of 0.25 ms, 1% more). The format exists for speed; Parquet is the compact one.
 ARROW_CODEC = "lz4"
+ARROW_CODEC_LEVEL = -4
+
+
+def arrow_codec() -> pa.Codec:
+    return pa.Codec(ARROW_CODEC, compression_level=ARROW_CODEC_LEVEL)
 
 
 def shard_name(index: int, total: int, fmt: str) -> str:
@@ -127,7 +134,7 @@ class ShardWriter:
             # IPC *file* format (Feather v2): a footer indexes the record batches, so readers can memory-map it
             # and read any batch alone. No threads: one shard is one worker's job.
             self._ipc = ipc.new_file(str(self._tmp), self.schema, options=ipc.IpcWriteOptions(
-                compression=pa.Codec(ARROW_CODEC), use_threads=False))
+                compression=arrow_codec(), use_threads=False))
         elif fmt == "parquet":
             self._writer = pq.ParquetWriter(
                 self._tmp, self.schema, compression="zstd", compression_level=compression_level,
