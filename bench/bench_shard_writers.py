@@ -8,7 +8,8 @@ then times writing the same Arrow tables (CPU seconds of this process, best of 3
 
   - Parquet with kemp's options (BYTE_STREAM_SPLIT floats, no dictionaries, zstd level -1: what
     kemp-preprocess writes), Parquet uncompressed;
-  - Arrow IPC (Feather v2) with zstd, with lz4, uncompressed.
+  - Arrow IPC (Feather v2) with zstd, with lz4, with lz4 at acceleration 4 (what kemp-preprocess writes),
+    uncompressed.
 
 It shows which part of the writer's time is compression and which is Parquet's encoding of nested
 (fixed-size list) columns. Prints a table of ms per scenario and bytes.
@@ -31,34 +32,30 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def _float_columns(schema: pa.Schema) -> dict[str, str]:
-    out = {}
-    for f in schema:
-        t = f.type.value_type if pa.types.is_fixed_size_list(f.type) or pa.types.is_list(f.type) else f.type
-        if pa.types.is_floating(t):
-            out[f.name] = "BYTE_STREAM_SPLIT"
-    return out
-
-
 def _writers() -> list[tuple[str, object]]:
     def parquet_kemp(t: pa.Table, sink: pa.BufferOutputStream) -> None:
         # What the writers use: BYTE_STREAM_SPLIT for the samples' float columns (the tracks tables: plain)
+        from kemp_data.shards.writer import ZSTD_LEVEL, _float_encodings
+
         tracks = (t.schema.metadata or {}).get(b"kemp_table") == b"scenario-tracks"
-        pq.write_table(t, sink, compression="zstd", compression_level=-1, use_dictionary=False,
-                       write_statistics=False, column_encoding=None if tracks else _float_columns(t.schema))
+        pq.write_table(t, sink, compression="zstd", compression_level=ZSTD_LEVEL, use_dictionary=False,
+                       write_statistics=False, column_encoding=None if tracks else _float_encodings(t.schema))
 
     def parquet_none(t: pa.Table, sink: pa.BufferOutputStream) -> None:
         pq.write_table(t, sink, compression="none", use_dictionary=False, write_statistics=False)
 
-    def ipc_with(codec: str | None):  # noqa: ANN202
+    def ipc_with(codec: str | pa.Codec | None):  # noqa: ANN202
         def write(t: pa.Table, sink: pa.BufferOutputStream) -> None:
-            with ipc.new_file(sink, t.schema, options=ipc.IpcWriteOptions(compression=codec)) as w:
+            with ipc.new_file(sink, t.schema, options=ipc.IpcWriteOptions(compression=codec,
+                                                                           use_threads=False)) as w:
                 w.write_table(t)
         return write
 
     return [("Parquet, kemp's options (zstd -1; BYTE_STREAM_SPLIT in the samples)", parquet_kemp),
             ("Parquet, uncompressed", parquet_none), ("Arrow IPC, zstd", ipc_with("zstd")),
-            ("Arrow IPC, lz4", ipc_with("lz4")), ("Arrow IPC, uncompressed", ipc_with(None))]
+            ("Arrow IPC, lz4", ipc_with("lz4")),
+            ("Arrow IPC, lz4 acceleration 4 (kemp's)", ipc_with(pa.Codec("lz4", compression_level=-4))),
+            ("Arrow IPC, uncompressed", ipc_with(None))]
 
 
 def main() -> int:
