@@ -10,7 +10,7 @@ import contextlib
 
 
 def warm_up() -> None:
-    from kemp_data.shards.tracks import ScenarioTracks
+    from kemp_data.shards.tracks import ScenarioTracks, _scene_row
     from kemp_data.vectorize.config import VectorizeConfig
     from kemp_data.vectorize.sample import vectorize_scene
     from kemp_data.womd.adapter import decode_scenario
@@ -20,6 +20,7 @@ def warm_up() -> None:
     decode_scenario(payload, "numba", tracks_only=True)  # the scoring path's decoder variant
     scene = decode_scenario(payload, "numba")
     ScenarioTracks.from_scene(scene)
+    _scene_row(scene)  # what the converters' tracks writer gathers
     for targets in ("tracks_to_predict", "all"):
         vectorize_scene(scene, VectorizeConfig.for_dataset("womd", targets=targets))
 

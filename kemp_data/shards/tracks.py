@@ -199,6 +199,19 @@ class _Row(NamedTuple):
     track_name: tuple[str, ...]
 
 
+def _scene_row(scene: Scene) -> _Row:
+    tr = scene.tracks
+    idx, new_index = _kept(scene)
+    n = len(idx) * tr.num_steps
+    xy, rest = np.empty((n, 2)), np.empty((n, 5), np.float32)
+    _gather_split(idx, tr.position, tr.size, tr.heading, tr.velocity, xy, rest)
+    return _Row(scene.dataset, scene.scenario_id, scene.current_index, tr.num_steps, tr.ids[idx],
+                tr.object_type[idx], xy, rest, tr.valid[idx].reshape(-1),
+                new_index[scene.tracks_to_predict].astype(np.int32), scene.predict_difficulty,
+                int(new_index[scene.sdc_index]) if scene.sdc_index >= 0 else -1,
+                tuple(scene.track_names[i] for i in idx) if scene.track_names else ())
+
+
 class TracksWriter:
     """Collects scenario rows and writes them under a temporary name, renamed on close. A path ending in
     `.arrow` gets an Arrow IPC file, any other a Parquet file (the same schema)."""
@@ -224,16 +237,7 @@ class TracksWriter:
 
     def write_scene(self, scene: Scene) -> None:
         """`write(ScenarioTracks.from_scene(scene))` without building the float64 states in between."""
-        tr = scene.tracks
-        idx, new_index = _kept(scene)
-        n = len(idx) * tr.num_steps
-        xy, rest = np.empty((n, 2)), np.empty((n, 5), np.float32)
-        _gather_split(idx, tr.position, tr.size, tr.heading, tr.velocity, xy, rest)
-        self._add(_Row(scene.dataset, scene.scenario_id, scene.current_index, tr.num_steps, tr.ids[idx],
-                       tr.object_type[idx], xy, rest, tr.valid[idx].reshape(-1),
-                       new_index[scene.tracks_to_predict].astype(np.int32), scene.predict_difficulty,
-                       int(new_index[scene.sdc_index]) if scene.sdc_index >= 0 else -1,
-                       tuple(scene.track_names[i] for i in idx) if scene.track_names else ()))
+        self._add(_scene_row(scene))
 
     def _add(self, row: _Row) -> None:
         self._rows.append(row)
