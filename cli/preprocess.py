@@ -46,6 +46,10 @@ def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
                      show_default=True,
                      help="Shard file format: parquet (zstd), npz, or arrow (Arrow IPC / Feather v2, lz4: the "
                           "fastest to write and to read, memory-mappable)."),
+        click.option("--compression", type=click.Choice(["zstd", "lz4", "snappy", "deflate", "none"]), default=None,
+                     help="Codec of the shards and tracks tables (default: the format's: parquet zstd, arrow lz4, "
+                          "npz deflate). parquet: zstd, lz4, snappy, none; arrow: lz4, zstd, none (uncompressed "
+                          "record batches are read straight from the memory-mapped file); npz: deflate, none."),
         click.option("--overwrite", is_flag=True, help="Replace an existing shard folder."),
         click.option("--skip-corrupt", is_flag=True,
                      help="Skip corrupt or truncated records (and report how many) instead of stopping."),
@@ -84,8 +88,8 @@ def main() -> None:
 def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: int, targets: str,
          target_types: tuple[str, ...],
          max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float,
-         max_signals: int, fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool,
-         executor: str, address: str | None) -> None:
+         max_signals: int, fmt: str, compression: str | None, overwrite: bool, skip_corrupt: bool, quiet: bool,
+         workers: int, resume: bool, executor: str, address: str | None) -> None:
     """Convert WOMD Scenario TFRecord files (or folders of them) to shards in OUT.
 
     INPUTS may also be URLs of any fsspec file system (gs://bucket/womd/validation, s3://..., or a glob
@@ -114,7 +118,7 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: in
             summary = convert_womd(inputs, out, config, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
                                    decoder=decoder, progress=update, workers=workers,  # type: ignore[arg-type]
                                    executor=executor, address=address, resume=resume,
-                                   records_per_shard=records_per_shard)
+                                   records_per_shard=records_per_shard, compression=compression)
     click.echo(summary.describe())
 
 
@@ -142,8 +146,9 @@ _PER_SHARD_HELP = "Scenarios per shard: each input folder's sorted files are cut
 @_shared_options
 def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: float, targets: str,
         per_shard: int, target_types: tuple[str, ...], max_neighbors: int, max_polylines: int,
-        points_per_polyline: int, break_distance: float, max_signals: int, fmt: str, overwrite: bool,
-        skip_corrupt: bool, quiet: bool, workers: int, resume: bool, executor: str, address: str | None) -> None:
+        points_per_polyline: int, break_distance: float, max_signals: int, fmt: str, compression: str | None,
+        overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool, executor: str,
+        address: str | None) -> None:
     """Convert Argoverse 1 forecasting CSVs (or folders of them) to shards in OUT.
 
     \b
@@ -164,7 +169,7 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
                                   targets="agent" if targets == "all" else targets,  # type: ignore[arg-type]
                                   per_shard=per_shard, map_radius_m=map_radius, fmt=fmt, overwrite=overwrite,
                                   skip_corrupt=skip_corrupt, progress=update, workers=workers,
-                                  executor=executor, address=address, resume=resume)
+                                  executor=executor, address=address, resume=resume, compression=compression)
     click.echo(summary.describe())
 
 
@@ -177,8 +182,8 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
 @_shared_options
 def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, target_types: tuple[str, ...],
         max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float, max_signals: int,
-        fmt: str, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool, executor: str,
-        address: str | None) -> None:
+        fmt: str, compression: str | None, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int,
+        resume: bool, executor: str, address: str | None) -> None:
     """Convert Argoverse 2 scenarios to shards in OUT.
 
     INPUTS are scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json), folders of scenario
@@ -199,7 +204,7 @@ def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, targe
                                   targets="focal" if targets == "all" else targets,  # type: ignore[arg-type]
                                   per_shard=per_shard, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
                                   progress=update, workers=workers, executor=executor, address=address,
-                                  resume=resume)
+                                  resume=resume, compression=compression)
     click.echo(summary.describe())
 
 

@@ -42,7 +42,7 @@ from kemp_data.scene import Scene
 from kemp_data.shards.reader import MANIFEST
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, columns
 from kemp_data.shards.tracks import TracksWriter, tracks_name
-from kemp_data.shards.writer import EXTENSION, FORMATS, ShardWriter, crc32c_file, shard_name
+from kemp_data.shards.writer import EXTENSION, FORMATS, ShardWriter, crc32c_file, resolve_compression, shard_name
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
 
@@ -244,6 +244,7 @@ class Job:
     fmt: str
     staging: str
     grouped: bool
+    compression: str | None = None  # a codec of writer.COMPRESSIONS[fmt]; None: the format's default
 
 
 def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str, Any],
@@ -357,8 +358,8 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
     done_bytes = 0
     inputs: list[InputFile] = []
     with _writing(staging / task.name):
-        with ShardWriter(staging / task.name, job.config, job.fmt) as writer, \
-                TracksWriter(staging / task.tracks) as twriter:
+        with ShardWriter(staging / task.name, job.config, job.fmt, compression=job.compression) as writer, \
+                TracksWriter(staging / task.tracks, job.compression) as twriter:
             for name in task.files:
                 path = as_input(name)
                 stats = ReadStats()
@@ -656,6 +657,7 @@ def convert(
     address: str | None = None,
     resume: bool = False,
     records_per_shard: int | None = None,
+    compression: str | None = None,
 ) -> ConversionSummary:
     """Convert input files to a shard folder. `progress(bytes_done, scenarios_done)` is called as work finishes.
 
@@ -663,17 +665,24 @@ def convert(
     by default every input file is its own shard. `workers` processes (or Ray tasks with `executor="ray"`,
     on the cluster at `address` if given) convert shards in parallel; `records_per_shard` cuts large files
     into shards of at most that many records (readers with `spans`: WOMD). `resume` continues an
-    interrupted run of the same inputs and options. The output never depends on workers or executor.
+    interrupted run of the same inputs and options. `compression`: a codec of
+    `kemp_data.shards.writer.COMPRESSIONS[fmt]` (None: the format's default; recorded in the manifest). The
+    output never depends on workers or executor.
     """
     if fmt not in FORMATS:
         raise ConversionError(f"unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
+    try:
+        compression = resolve_compression(fmt, compression)
+    except ValueError as exc:
+        raise ConversionError(str(exc)) from None
     if executor not in EXECUTORS:
         raise ConversionError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
     if workers < 1:
         raise ConversionError(f"workers must be >= 1, not {workers}")
     if records_per_shard is not None and records_per_shard < 0:
         raise ConversionError(f"records per shard must be >= 1 (or 0: whole files), not {records_per_shard}")
-    extra = {**(extra_manifest or {}), **({"records_per_shard": records_per_shard} if records_per_shard else {})}
+    extra = {**(extra_manifest or {}), "compression": compression,
+             **({"records_per_shard": records_per_shard} if records_per_shard else {})}
     files = expand_inputs(inputs, patterns)
     if group is not None and any(is_url(f) for f in files):
         raise ConversionError(f"{next(f for f in files if is_url(f))}: URL inputs are read for WOMD TFRecords; "
@@ -712,7 +721,7 @@ def convert(
             kept = _kept_shards(staging, tasks) if continue_from is not None else {}
             summary.resumed_shards = len(kept)
             job = Job(dataset=dataset, reader=reader, config=config, fmt=fmt, staging=str(staging),
-                      grouped=group is not None)
+                      grouped=group is not None, compression=compression)
             todo = [t for t in tasks if t.index not in kept]
             try:
                 results = _run(job, todo, workers, executor, address, progress,

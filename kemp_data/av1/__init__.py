@@ -109,12 +109,13 @@ def convert_av1(
     executor: str = "local",
     address: str | None = None,
     resume: bool = False,
+    compression: str | None = None,
 ) -> ConversionSummary:
     """Convert AV1 forecasting CSVs (or folders of them) to an agent-centric shard folder.
 
     `targets`: "agent" (the AGENT track) or "all-observed" (also every track seen at all 20 history steps);
     `config.targets == "all"` instead makes a sample for every track valid at the current step.
-    Without `map_dir` the samples carry no map. `workers`, `executor`, `address`, `resume`: see
+    Without `map_dir` the samples carry no map. `workers`, `executor`, `address`, `resume`, `compression`: see
     `kemp_data.pipeline.convert`.
     """
     config = config or VectorizeConfig.for_dataset("av1")
@@ -130,7 +131,7 @@ def convert_av1(
     return convert(inputs, out_dir, dataset="av1", reader=reader, patterns=PATTERNS, config=config, fmt=fmt,
                    overwrite=overwrite, progress=progress, extra_manifest=extra,
                    group=lambda files: chunk_files(files, per_shard), workers=workers, executor=executor,
-                   address=address, resume=resume)
+                   address=address, resume=resume, compression=compression)
 
 
 __all__ = [

@@ -78,12 +78,14 @@ def convert_av2(
     executor: str = "local",
     address: str | None = None,
     resume: bool = False,
+    compression: str | None = None,
 ) -> ConversionSummary:
     """Convert AV2 scenarios to an agent-centric shard folder.
 
     `targets`: "focal" (the focal track) or "scored" (focal + SCORED_TRACKs); `config.targets == "all"`
     instead makes a sample for every track valid at the current step. `skip_corrupt` skips scenarios whose
-    parquet or map JSON is invalid (counted in the summary) instead of stopping.
+    parquet or map JSON is invalid (counted in the summary) instead of stopping. `workers`, `executor`,
+    `address`, `resume`, `compression`: see `kemp_data.pipeline.convert`.
     """
     config = config or VectorizeConfig.for_dataset("av2")
     if targets not in TARGET_MODES:
@@ -97,7 +99,7 @@ def convert_av2(
     return convert(inputs, out_dir, dataset="av2", reader=reader, patterns=PATTERNS, config=config, fmt=fmt,
                    overwrite=overwrite, progress=progress, extra_manifest=extra,
                    group=lambda files: chunk_files(files, per_shard, key=_split_folder), workers=workers,
-                   executor=executor, address=address, resume=resume)
+                   executor=executor, address=address, resume=resume, compression=compression)
 
 
 __all__ = [

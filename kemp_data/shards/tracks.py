@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 
 from kemp_data._numba import njit
 from kemp_data.scene import Scene
-from kemp_data.shards.writer import ZSTD_LEVEL, arrow_codec
+from kemp_data.shards.writer import ipc_codec, parquet_compression
 
 # Feature order of `states`, the one the official WOMD metrics op takes.
 STATE_FEATURES = ("x", "y", "length", "width", "heading", "velocity_x", "velocity_y")
@@ -214,17 +214,18 @@ def _scene_row(scene: Scene) -> _Row:
 
 class TracksWriter:
     """Collects scenario rows and writes them under a temporary name, renamed on close. A path ending in
-    `.arrow` gets an Arrow IPC file, any other a Parquet file (the same schema)."""
+    `.arrow` gets an Arrow IPC file (lz4 by default), any other a Parquet file (zstd by default); `compression`
+    is a codec name of kemp_data.shards.writer.COMPRESSIONS ("none", or one of the file format's)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, compression: str | None = None) -> None:
         self.path = Path(path)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self._writer: pq.ParquetWriter | ipc.RecordBatchFileWriter
         if self.path.suffix == ".arrow":
             self._writer = ipc.new_file(str(self._tmp), SCHEMA, options=ipc.IpcWriteOptions(
-                compression=arrow_codec(), use_threads=False))
+                compression=ipc_codec(compression or "lz4"), use_threads=False))
         else:
-            self._writer = pq.ParquetWriter(self._tmp, SCHEMA, compression="zstd", compression_level=ZSTD_LEVEL,
+            self._writer = pq.ParquetWriter(self._tmp, SCHEMA, **parquet_compression(compression or "zstd"),
                                             use_dictionary=["dataset"], write_statistics=_STATISTICS)
         self._rows: list[_Row] = []
 

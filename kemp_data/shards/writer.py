@@ -40,6 +40,42 @@ def arrow_codec() -> pa.Codec:
     return pa.Codec(ARROW_CODEC, compression_level=ARROW_CODEC_LEVEL)
 
 
+# `--compression` per shard format; the first is the format's default. Parquet: zstd (level ZSTD_LEVEL), lz4
+# (pyarrow's), snappy, none; Arrow IPC: lz4 (ARROW_CODEC_LEVEL), zstd, none (record batches are then read
+# straight from the memory-mapped file, without a copy); NPZ: deflate, none (zip "stored"). The tracks tables
+# follow: the same codec where their file format has it (beside NPZ shards they are Parquet: zstd, or none).
+COMPRESSIONS: dict[str, tuple[str, ...]] = {"parquet": ("zstd", "lz4", "snappy", "none"),
+                                             "arrow": ("lz4", "zstd", "none"), "npz": ("deflate", "none")}
+
+
+def resolve_compression(fmt: str, compression: str | None) -> str:
+    """The codec name `compression` means for `fmt` shards (None: the format's default); ValueError if the
+    format has no such codec."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown shard format {fmt!r} (choose from {', '.join(FORMATS)})")
+    choices = COMPRESSIONS[fmt]
+    if compression is None:
+        return choices[0]
+    if compression not in choices:
+        raise ValueError(f"compression {compression!r} is not available for {fmt} shards (choose from "
+                         f"{', '.join(choices)})")
+    return compression
+
+
+def parquet_compression(compression: str) -> dict[str, object]:
+    """ParquetWriter arguments for a codec name (anything not Parquet's, e.g. NPZ's deflate: zstd)."""
+    if compression in ("lz4", "snappy", "none"):
+        return {"compression": compression}
+    return {"compression": "zstd", "compression_level": ZSTD_LEVEL}
+
+
+def ipc_codec(compression: str) -> pa.Codec | None:
+    """The Arrow IPC buffer codec for a codec name (None: uncompressed)."""
+    if compression == "none":
+        return None
+    return pa.Codec("zstd") if compression == "zstd" else arrow_codec()
+
+
 def shard_name(index: int, total: int, fmt: str) -> str:
     return f"part-{index:05d}-of-{total:05d}{EXTENSION[fmt]}"
 
@@ -113,9 +149,8 @@ class ShardWriter:
     """Writes one shard. Use as a context manager: the file appears under its final name only on success."""
 
     def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
-                 compression_level: int = ZSTD_LEVEL) -> None:
-        if fmt not in FORMATS:
-            raise ValueError(f"unknown shard format {fmt!r} (choose from {', '.join(FORMATS)})")
+                 compression: str | None = None) -> None:
+        self.compression = resolve_compression(fmt, compression)
         self.path = Path(path)
         self.fmt = fmt
         self.config = config
@@ -134,10 +169,10 @@ class ShardWriter:
             # IPC *file* format (Feather v2): a footer indexes the record batches, so readers can memory-map it
             # and read any batch alone. No threads: one shard is one worker's job.
             self._ipc = ipc.new_file(str(self._tmp), self.schema, options=ipc.IpcWriteOptions(
-                compression=arrow_codec(), use_threads=False))
+                compression=ipc_codec(self.compression), use_threads=False))
         elif fmt == "parquet":
             self._writer = pq.ParquetWriter(
-                self._tmp, self.schema, compression="zstd", compression_level=compression_level,
+                self._tmp, self.schema, **parquet_compression(self.compression),  # type: ignore[arg-type]
                 use_dictionary=["scenario_id"], write_statistics=["scenario_id", "track_id"],
                 column_encoding=_float_encodings(self.schema),
             )
@@ -198,14 +233,15 @@ class ShardWriter:
         # same input always gives the same bytes.
         shapes = columns(self.config)
         data = self._take() if self.rows else {}
-        with zipfile.ZipFile(self._tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        method = zipfile.ZIP_STORED if self.compression == "none" else zipfile.ZIP_DEFLATED
+        with zipfile.ZipFile(self._tmp, "w", compression=method) as zf:
             for name in COLUMNS:
                 dtype, shape = shapes[name]
                 a = data[name] if self.rows else np.zeros((0, *shape), dtype)
                 buf = io.BytesIO()
                 np.lib.format.write_array(buf, np.ascontiguousarray(a), allow_pickle=False)
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
+                info.compress_type = method
                 zf.writestr(info, buf.getvalue())
 
     def __enter__(self) -> ShardWriter:

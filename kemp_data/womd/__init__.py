@@ -56,17 +56,18 @@ def convert_womd(
     address: str | None = None,
     resume: bool = False,
     records_per_shard: int | None = None,
+    compression: str | None = None,
 ) -> ConversionSummary:
     """Convert WOMD Scenario TFRecord files (or folders of them) to an agent-centric shard folder.
 
     `workers`, `executor`, `address`, `resume`, `records_per_shard` (cut files into shards of at most that
-    many records; 0 or None: one shard per file): see `kemp_data.pipeline.convert`.
+    many records; 0 or None: one shard per file), `compression`: see `kemp_data.pipeline.convert`.
     """
     config = config or VectorizeConfig.for_dataset("womd")
     return convert(inputs, out_dir, dataset="womd", reader=WomdReader(decoder, skip_corrupt), patterns=PATTERNS,
                    config=config, fmt=fmt, overwrite=overwrite, progress=progress,
                    extra_manifest={"decoder": decoder}, workers=workers, executor=executor, address=address,
-                   resume=resume, records_per_shard=records_per_shard or None)
+                   resume=resume, records_per_shard=records_per_shard or None, compression=compression)
 
 
 __all__ = ["PATTERNS", "WomdFormatError", "WomdReader", "convert_womd", "decode_scenario", "read_womd_file"]

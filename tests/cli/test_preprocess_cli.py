@@ -265,3 +265,14 @@ def test_installed_script_error(tmp_path: Path, corrupt_file: Path) -> None:
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error: ")]
     assert errors == [proc.stderr.rstrip("\n").split("\n")[-1]]
     assert f"{tmp_path / 'input.tfrecord'}: bad payload CRC" in errors[0]
+
+
+def test_compression_option(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    out = tmp_path / "none"
+    result = run("womd", *womd_fixture_files, "--out", out, "--format", "arrow", "--compression", "none", "-q")
+    assert result.exit_code == 0, result.output
+    assert read_manifest(out)["compression"] == "none"
+    refused = run("womd", *womd_fixture_files, "--out", tmp_path / "bad", "--format", "npz", "--compression", "lz4")
+    line = assert_one_error_line(refused, "npz")
+    assert "compression 'lz4' is not available for npz shards (choose from deflate, none)" in line
+    assert not (tmp_path / "bad").exists()
