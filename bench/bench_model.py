@@ -8,7 +8,8 @@ points each) into shards with the default vectorize config (64 neighbours, 256 m
 reused from --workdir when already there. Then, each in a fresh process (so that peak RSS is its own):
 
 - data loader: samples/s of the shuffled training stream (ShardDataset → DataLoader, batches of
-  --batch-size, the model's default 16 neighbours / 64 segments), with 0 and 2 workers;
+  --batch-size, the model's default 16 neighbours / 64 segments), 4 epochs, with 0 and 2 workers (persistent
+  across the epochs, as kemp-train keeps them);
 - training, per variant at the default model size: optimizer steps/s and samples/s (forward, the loss,
   backward, Adam; batches prepared in advance, so the loader is not counted) and the peak RSS of the run;
 - inference: samples/s of the predict path's model + NMS (12 candidates → 6) under no_grad, batch 64.
@@ -66,9 +67,10 @@ def child_loader(shards: Path, batch_size: int, workers: int) -> dict:
     ds = ShardDataset([shards], batch_size, shuffle=True, seed=0, max_neighbors=cfg.max_neighbors,
                       max_map_segments=cfg.max_map_segments)
     n, start = 0, time.perf_counter()
-    for epoch in range(2):
+    loader = make_loader(ds, workers, persistent=True)  # as kemp-train does: workers live across epochs
+    for epoch in range(4):
         ds.set_epoch(epoch)
-        for batch in make_loader(ds, workers):
+        for batch in loader:
             n += len(batch["fut_xy"])
     seconds = time.perf_counter() - start
     return {"samples": n, "seconds": seconds, "samples_per_s": n / seconds, "peak_rss_mb": peak_rss_mb()}

@@ -15,10 +15,12 @@ The dataset yields ready batches (dicts of tensors; string and id columns as num
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -97,17 +99,25 @@ class ShardDataset(IterableDataset):
         self.max_neighbors, self.max_map_segments = max_neighbors, max_map_segments
         self.columns = [*INPUT_COLUMNS, *(TARGET_COLUMNS if targets else ()), *(META_COLUMNS if meta else ())]
         self.epoch = 0
+        # With persistent loader workers (make_loader(..., persistent=True)): the epoch in shared memory, so
+        # that set_epoch in the main process reaches the workers' copies of the dataset.
+        self._shared_epoch: Any = None
 
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch whose order the next iterator yields (call before creating the iterator)."""
         self.epoch = int(epoch)
+        if self._shared_epoch is not None:
+            self._shared_epoch.value = self.epoch
+
+    def _current_epoch(self) -> int:
+        return int(self._shared_epoch.value) if self._shared_epoch is not None else self.epoch
 
     def _my_shards(self) -> tuple[list[tuple[str, int]], int]:
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         shards = list(self.info.shards)
         if self.shuffle:
-            order = np.random.default_rng([self.seed, self.epoch]).permutation(len(shards))
+            order = np.random.default_rng([self.seed, self._current_epoch()]).permutation(len(shards))
             shards = [shards[i] for i in order]
         return shards[worker::workers], worker
 
@@ -150,7 +160,7 @@ class ShardDataset(IterableDataset):
 
     def __iter__(self) -> Iterator[dict]:
         shards, worker = self._my_shards()
-        rng = np.random.default_rng([self.seed, self.epoch, worker, 1]) if self.shuffle else None
+        rng = np.random.default_rng([self.seed, self._current_epoch(), worker, 1]) if self.shuffle else None
         items: list[dict[str, np.ndarray]] = []
         for item in self._samples(shards, rng):
             items.append(item)
@@ -161,13 +171,20 @@ class ShardDataset(IterableDataset):
             yield self._collate(items)
 
 
-def make_loader(dataset: ShardDataset, num_workers: int = 0, multiprocessing_context: str | None = None,
-                ) -> DataLoader:
+def make_loader(dataset: ShardDataset, num_workers: int = 0, multiprocessing_context: str | None = None, *,
+                persistent: bool = False) -> DataLoader:
     """A DataLoader over the dataset's batches (the dataset batches; the loader only adds workers).
 
     Workers take whole shards, so more workers than shards leaves some idle. With workers, the loader
     yields their batches in turn (worker 0, 1, ..., 0, 1, ...), a fixed order for a fixed worker count.
+    `persistent`: the workers outlive an epoch (iterate the same loader again for the next one, after
+    `dataset.set_epoch`): each epoch gives the batches a new loader would, without starting new processes.
     """
+    ctx: Any = None
+    if num_workers:
+        ctx = multiprocessing.get_context(multiprocessing_context)
+        if persistent:
+            dataset._shared_epoch = ctx.RawValue("q", dataset.epoch)
     return DataLoader(dataset, batch_size=None, num_workers=num_workers, collate_fn=_identity,
-                      persistent_workers=False, pin_memory=False,
-                      multiprocessing_context=multiprocessing_context if num_workers else None)
+                      persistent_workers=bool(num_workers and persistent), pin_memory=False,
+                      multiprocessing_context=ctx)

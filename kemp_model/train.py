@@ -271,10 +271,11 @@ def train(train_folders: Sequence[str | os.PathLike[str]], run_dir: str | os.Pat
     last_val: dict[str, float] | None = None
     last_ckpt: Path | None = None
     model.train()
+    loader = make_loader(dataset, tc.num_workers, persistent=True)  # workers live across epochs
     while step < tc.max_steps:
         dataset.set_epoch(epoch)
         skip, finished = batch_in_epoch, True
-        for i, batch in enumerate(make_loader(dataset, tc.num_workers)):
+        for i, batch in enumerate(loader):
             if i < skip:  # resuming inside an epoch: these batches were consumed before the checkpoint
                 continue
             inputs = {k: batch[k].to(device, non_blocking=True) for k in (*INPUT_COLUMNS, "fut_xy", "fut_valid")}

@@ -82,6 +82,22 @@ def test_workers_split_the_shards(womd_shards: Path, all_keys: list, shuffle: bo
     assert scenarios[0].isdisjoint(scenarios[1])
 
 
+@pytest.mark.filterwarnings(FORK_WARNING)
+def test_persistent_workers_give_each_epoch_what_a_new_loader_gives(womd_shards: Path, all_keys: list) -> None:
+    """The trainer's loader keeps its 2 workers across epochs; set_epoch still reaches them (shared memory)."""
+    ds = ShardDataset([womd_shards], 2, shuffle=True, seed=3, buffer_size=4, meta=True)
+    fresh = [keys(epoch(ds, e, workers=2)) for e in range(3)]
+    loader = make_loader(ds, 2, persistent=True)
+    assert loader.persistent_workers
+    got = []
+    for e in range(3):
+        ds.set_epoch(e)
+        got.append(keys(list(loader)))
+    assert got == fresh and got[0] != got[1] and sorted(got[2]) == sorted(all_keys)
+    ds.set_epoch(1)  # an epoch again, out of order: the same batches as before
+    assert keys(list(loader)) == fresh[1]
+
+
 def test_neighbours_and_map_are_cut_to_the_nearest(womd_shards: Path) -> None:
     full = epoch(ShardDataset([womd_shards], 64))[0]
     cut = epoch(ShardDataset([womd_shards], 64, max_neighbors=3, max_map_segments=5))[0]

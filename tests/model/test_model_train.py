@@ -64,6 +64,22 @@ def test_resume_equals_an_uninterrupted_run(tmp_path: Path, womd_shards: Path, v
     assert again["optimizer"]["param_groups"][0]["lr"] == pytest.approx(3e-4 / 4)  # halved at steps 3 and 6
 
 
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded:DeprecationWarning")
+def test_with_loader_workers_runs_are_repeatable_and_resume_exactly(tmp_path: Path, womd_shards: Path) -> None:
+    """2 persistent data-loader workers over several epochs (12 samples: 4 batches an epoch): two runs agree,
+    and a run stopped inside an epoch and resumed equals the uninterrupted one (the workers see each epoch)."""
+    kw = {"num_workers": 2, "lr_halving_steps": 3}
+    a = train_tiny(womd_shards, tmp_path / "a", "KEMP-I-MLP", steps=9, **kw)
+    train_tiny(womd_shards, tmp_path / "b", "KEMP-I-MLP", steps=9, **kw)
+    assert a.step == 9
+    assert_same(weights(tmp_path / "a"), weights(tmp_path / "b"))
+    train_tiny(womd_shards, tmp_path / "part", "KEMP-I-MLP", steps=6, **kw)
+    assert load_checkpoint(tmp_path / "part" / "last.pt")["progress"] == {"step": 6, "epoch": 1,
+                                                                           "batch_in_epoch": 2}
+    train_tiny(womd_shards, tmp_path / "part", "KEMP-I-MLP", steps=9, resume=True, **kw)
+    assert_same(weights(tmp_path / "a"), weights(tmp_path / "part"))
+
+
 def test_run_directory_logs_and_validation(tmp_path: Path, womd_shards: Path) -> None:
     result = train_tiny(womd_shards, tmp_path / "run", steps=4, val=(womd_shards,), val_every=2, checkpoint_every=2)
     run = tmp_path / "run"
