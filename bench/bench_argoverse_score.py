@@ -57,6 +57,7 @@ def timed(fn, repeat: int = 3) -> tuple[float, object]:  # noqa: ANN001
 
 def write_shards(folder: Path, dataset: str, ids: list[str], names: list[str], gt: np.ndarray) -> Path:
     """A shard folder holding only the ground-truth tracks tables and the manifest (what scoring reads)."""
+    from kemp_data.shards.manifest import crc32c_file, tracks_file
     from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION
     from kemp_data.shards.tracks import ScenarioTracks, TracksWriter
 
@@ -66,8 +67,9 @@ def write_shards(folder: Path, dataset: str, ids: list[str], names: list[str], g
     per_shard = 1000
     shards = []
     for k, start in enumerate(range(0, len(ids), per_shard)):
-        name = f"part-{k:05d}-of-{(len(ids) + per_shard - 1) // per_shard:05d}"
-        with TracksWriter(folder / f"tracks-{name[5:]}.parquet") as w:
+        rel = tracks_file(k, (len(ids) + per_shard - 1) // per_shard, "parquet")
+        (folder / rel).parent.mkdir(exist_ok=True)
+        with TracksWriter(folder / rel) as w:
             for i in range(start, min(start + per_shard, len(ids))):
                 states = np.zeros((1, n_steps, 7), np.float32)
                 states[0, hist:, :2] = gt[i]
@@ -75,7 +77,9 @@ def write_shards(folder: Path, dataset: str, ids: list[str], names: list[str], g
                                        track_id=np.zeros(1, np.int64), object_type=np.ones(1, np.int8), states=states,
                                        valid=np.ones((1, n_steps), np.bool_), tracks_to_predict=np.zeros(1, np.int32),
                                        difficulty=np.zeros(1, np.int8), sdc_index=-1, track_name=(names[i],)))
-        shards.append({"file": f"{name}.parquet", "tracks_file": f"tracks-{name[5:]}.parquet"})
+        # only the ground-truth tables: scoring reads (and verifies) nothing else
+        shards.append({"file": None, "tracks_file": rel, "tracks_bytes": (folder / rel).stat().st_size,
+                       "tracks_crc32c": crc32c_file(folder / rel)})
     manifest = {"schema": SCHEMA_NAME, "schema_version": SCHEMA_VERSION, "dataset": dataset, "shards": shards,
                 dataset: {"targets": "agent" if dataset == "av1" else "focal"}}
     (folder / "manifest.json").write_text(json.dumps(manifest))

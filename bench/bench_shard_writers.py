@@ -76,7 +76,7 @@ def main() -> int:
     print(f"# {n} scenarios, {raw / 1e6:.0f} MB of TFRecords; CPU ms per scenario, best of 3\n")
     print("| table | writer | ms per scenario | MB written | / raw TFRecord bytes |")
     print("|---|---|---:|---:|---:|")
-    for label, pattern in (("samples shard", "part-*.parquet"), ("tracks table", "tracks-*.parquet")):
+    for label, pattern in (("samples shard", "samples/part-*.parquet"), ("tracks table", "tracks/part-*.parquet")):
         tables = [pq.read_table(f) for f in sorted((tmp / "shards").glob(pattern))]
         for name, write in _writers():
             best, size = float("inf"), 0

@@ -68,8 +68,9 @@ def _breakdown(files: list[Path], out: Path, fmt: str, repeat: int = 2) -> dict[
     """CPU ms per scenario of each step of a conversion to `fmt` shards, run as the pipeline runs them (one
     scene at a time, one shard and one tracks table per file); the best of `repeat` runs."""
     from kemp_data.io.tfrecord import ReadStats, read_tfrecord
-    from kemp_data.shards.tracks import TracksWriter, tracks_name
-    from kemp_data.shards.writer import ShardWriter, shard_name
+    from kemp_data.shards.manifest import samples_file, tracks_file
+    from kemp_data.shards.tracks import TracksWriter
+    from kemp_data.shards.writer import ShardWriter
     from kemp_data.vectorize.config import VectorizeConfig
     from kemp_data.vectorize.sample import vectorize_scene
     from kemp_data.womd._wire import decode_scenario_arrays
@@ -84,8 +85,10 @@ def _breakdown(files: list[Path], out: Path, fmt: str, repeat: int = 2) -> dict[
         n = 0
         start = clock()
         for i, f in enumerate(files):
-            name = shard_name(i, len(files), fmt)
-            with ShardWriter(out / name, config, fmt) as shard, TracksWriter(out / tracks_name(name)) as tw:
+            name, tname = samples_file(i, len(files), fmt), tracks_file(i, len(files), fmt)
+            (out / name).parent.mkdir(exist_ok=True)
+            (out / tname).parent.mkdir(exist_ok=True)
+            with ShardWriter(out / name, config, fmt) as shard, TracksWriter(out / tname) as tw:
                 records = iter(read_tfrecord(f, stats=ReadStats()))
                 while True:
                     c0 = clock()

@@ -73,7 +73,7 @@ def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="kemp")
 def main() -> None:
-    """Convert motion-prediction datasets into agent-centric Parquet/NPZ shards."""
+    """Convert motion-prediction datasets into agent-centric shard folders (Parquet, Arrow IPC or NPZ)."""
 
 
 @main.command("womd")

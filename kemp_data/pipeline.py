@@ -1,6 +1,7 @@
 """Conversion pipeline: input files → shard tasks → an executor → a shard folder with a manifest.
 
-One shard per input file (`part-00003-of-00016` is input file 3 of 16, in sorted order), so a shard is a
+One shard per input file (`samples/part-00003-of-00016.*` and `tracks/part-00003-of-00016.*` are input file 3
+of 16, in sorted order; the layout is kemp_data.shards.manifest's), so a shard is a
 pure function of its source. Datasets with one small file per scenario (Argoverse) pass a `group` function
 instead: shard i then holds the i-th group of files (see `chunk_files`), still a pure function of its
 sources. Large files can be cut into shards of at most `records_per_shard` records (record spans of the
@@ -39,10 +40,10 @@ from kemp_data import __version__
 from kemp_data.io.fs import as_input, expand_url, input_identity, input_size, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
-from kemp_data.shards.reader import MANIFEST
+from kemp_data.shards.manifest import MANIFEST, SAMPLES_DIR, TRACKS_DIR, crc32c_file, samples_file, tracks_file
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, columns
-from kemp_data.shards.tracks import TracksWriter, tracks_name
-from kemp_data.shards.writer import EXTENSION, FORMATS, ShardWriter, crc32c_file, resolve_compression, shard_name
+from kemp_data.shards.tracks import TracksWriter
+from kemp_data.shards.writer import FORMATS, ShardWriter, resolve_compression
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
 
@@ -228,8 +229,8 @@ def chunk_files(files: Sequence[Path], per_shard: int,
 @dataclass(frozen=True)
 class ShardTask:
     index: int
-    name: str  # part-00003-of-00016.parquet
-    tracks: str  # tracks-00003-of-00016.parquet (.arrow beside Arrow shards)
+    name: str  # samples/part-00003-of-00016.parquet, relative to the folder
+    tracks: str  # tracks/part-00003-of-00016.parquet (.arrow beside Arrow shards)
     files: tuple[str, ...]
     span: Span | None = None  # the records of files[0] this shard holds, when large files are cut
 
@@ -312,8 +313,10 @@ def _write_error(path: Path, exc: OSError) -> ConversionError:
         reason = "output is not writable"
     for folder in path.parents:  # name the shard being written by the name it will have
         if folder.name.startswith(_STAGING):
-            name = path.name
-            path = folder.parent / (name[: -len(".json")] if name.endswith(".json") else name)
+            rel = path.relative_to(folder)
+            if rel.parts[0] == _DONE:  # a done-file: name its shard
+                rel = Path(SAMPLES_DIR) / rel.name.removesuffix(".json")
+            path = folder.parent / rel
             break
     return ConversionError(f"{path}: cannot write the shard: {reason}; no shard of this run was committed")
 
@@ -342,7 +345,7 @@ def _finish(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, 
         tracks_crc32c=crc32c_file(staging / task.tracks), payload_format=first.payload_format,
         inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
     )
-    done = staging / _DONE / f"{task.name}.json"
+    done = _done_file(staging, task.name)
     tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
     with _writing(done):
         tmp.write_text(json.dumps(asdict(result)))
@@ -506,6 +509,11 @@ def _staging_dirs(out: Path) -> list[Path]:
     return sorted(p for p in out.glob(f"{_STAGING}*") if p.is_dir()) if out.is_dir() else []
 
 
+def _done_file(staging: Path, shard: str) -> Path:
+    """The done-file of a shard (`samples/part-...` → `done/part-....json`)."""
+    return staging / _DONE / f"{Path(shard).name}.json"
+
+
 def _count_done(staging: Path) -> int:
     return len(list((staging / _DONE).glob("*.json")))
 
@@ -601,7 +609,7 @@ def _kept_shards(staging: Path, tasks: Sequence[ShardTask]) -> dict[int, SourceR
     """The finished shards of an interrupted run whose files still match their done-files."""
     kept: dict[int, SourceResult] = {}
     for task in tasks:
-        done = staging / _DONE / f"{task.name}.json"
+        done = _done_file(staging, task.name)
         try:
             result = SourceResult.from_dict(json.loads(done.read_text()))
         except (OSError, ValueError, TypeError, KeyError):
@@ -635,7 +643,7 @@ def plan_tasks(files: Sequence[Any], fmt: str, reader: SceneReader,
     else:
         groups = [([f], None) for f in files]
     n = len(groups)
-    return [ShardTask(i, shard_name(i, n, fmt), tracks_name(shard_name(i, n, fmt)), tuple(str(f) for f in g), span)
+    return [ShardTask(i, samples_file(i, n, fmt), tracks_file(i, n, fmt), tuple(str(f) for f in g), span)
             for i, (g, span) in enumerate(groups)]
 
 
@@ -715,7 +723,8 @@ def convert(
             for stale in _staging_dirs(out):
                 if stale != continue_from:
                     shutil.rmtree(stale)  # only reached with --overwrite
-            (staging / _DONE).mkdir(parents=True, exist_ok=True)
+            for sub in (_DONE, SAMPLES_DIR, TRACKS_DIR):
+                (staging / sub).mkdir(parents=True, exist_ok=True)
             for tmp in staging.rglob(".*.tmp-*"):
                 tmp.unlink()  # what a killed run was writing
             kept = _kept_shards(staging, tasks) if continue_from is not None else {}
@@ -791,9 +800,13 @@ def _commit(out: Path, staging: Path, summary: ConversionSummary, config: Vector
     old_manifest = out / MANIFEST
     if old_manifest.exists():
         old_manifest.unlink()  # from here the folder is visibly incomplete until the new manifest lands
-    for pattern in [f"{kind}-*-of-*{ext}" for kind in ("part", "tracks") for ext in EXTENSION.values()]:
+    # The previous shards: this layout's, and a schema-version-1 folder's (files at the top).
+    for pattern in [f"{sub}/part-*-of-*" for sub in (SAMPLES_DIR, TRACKS_DIR)] + ["part-*-of-*", "tracks-*-of-*"]:
         for old in out.glob(pattern):
-            old.unlink()
+            if old.is_file():
+                old.unlink()
+    for sub in (SAMPLES_DIR, TRACKS_DIR):
+        (out / sub).mkdir(exist_ok=True)
     for src in summary.sources:
         os.replace(staging / src.shard, out / src.shard)
         os.replace(staging / src.tracks_file, out / src.tracks_file)

@@ -82,7 +82,9 @@ def load_checkpoint(path: str | os.PathLike[str], *, expected_model: ModelConfig
     if data.get("architecture_version") != ARCHITECTURE_VERSION:
         raise CheckpointError(f"{path}: a model of architecture version {data.get('architecture_version')!r}; this "
                               f"kemp builds version {ARCHITECTURE_VERSION}")
-    if data.get("shard_schema") != SCHEMA_NAME or data.get("shard_schema_version") != SCHEMA_VERSION:
+    # Shard schema 2 changed the files' layout and Arrow types, not the arrays a model sees: models trained on
+    # version-1 shards still run on version-2 shards.
+    if data.get("shard_schema") != SCHEMA_NAME or data.get("shard_schema_version") not in (1, SCHEMA_VERSION):
         raise CheckpointError(f"{path}: trained on shard schema {data.get('shard_schema')!r} version "
                               f"{data.get('shard_schema_version')!r}, but this kemp reads {SCHEMA_NAME!r} version "
                               f"{SCHEMA_VERSION}; retrain on shards of the current version")

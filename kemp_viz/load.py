@@ -97,14 +97,13 @@ def _iter_av2(path: Path, wanted: set[str] | None) -> Iterator[SceneView]:
 
 def _iter_shards(folder: Path, wanted: set[str] | None) -> Iterator[SceneView]:
     """Per shard: its ground-truth table, then the samples of the scenarios wanted."""
-    from kemp_data.shards.reader import iter_batches, read_manifest
-    from kemp_data.shards.tracks import read_tracks_file, tracks_name
+    from kemp_data.shards.manifest import read_manifest, verify_file
+    from kemp_data.shards.reader import iter_batches
+    from kemp_data.shards.tracks import read_tracks_file
 
     manifest = read_manifest(folder)
     for index, shard in enumerate(manifest["shards"]):
-        tracks_path = folder / shard.get("tracks_file", tracks_name(shard["file"]))
-        if not tracks_path.is_file():
-            raise VizError(f"{tracks_path}: missing (the ground-truth tracks of shard {shard['file']})")
+        tracks_path = verify_file(folder, shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"])
         tables = {st.scenario_id: st for st in read_tracks_file(tracks_path)
                   if wanted is None or st.scenario_id in wanted}
         if not tables:
@@ -135,15 +134,19 @@ def _iter_shards(folder: Path, wanted: set[str] | None) -> Iterator[SceneView]:
 
 def _shard_scenario_ids(folder: Path) -> list[str]:
     """The scenario ids of a shard folder's ground-truth tables, in order."""
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
     import pyarrow.parquet as pq
 
-    from kemp_data.shards.reader import read_manifest
-    from kemp_data.shards.tracks import tracks_name
+    from kemp_data.shards.manifest import check_size, read_manifest
 
     ids: list[str] = []
     for shard in read_manifest(folder)["shards"]:
-        path = folder / shard.get("tracks_file", tracks_name(shard["file"]))
-        if path.is_file():
+        path = check_size(folder, shard["tracks_file"], shard["tracks_bytes"])
+        if path.suffix == ".arrow":
+            with pa.memory_map(str(path)) as source:
+                ids += ipc.open_file(source).read_all().column("scenario_id").to_pylist()
+        else:
             ids += pq.read_table(path, columns=["scenario_id"]).column("scenario_id").to_pylist()
     return ids
 

@@ -2,61 +2,60 @@
 
 from __future__ import annotations
 
-import json
 import os
+import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from kemp_data.shards.manifest import MANIFEST, ShardError, check_size, read_manifest, verify_file
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, shape_of
 
-MANIFEST = "manifest.json"
+__all__ = ["MANIFEST", "ShardError", "iter_batches", "read_all", "read_manifest", "shard_files"]
+
+# What a reader checks of each file before reading it: "crc" its size and CRC-32C against the manifest
+# (the default: one extra pass over the file, ~2-5% of a read, bench/bench_shard_layout.py), "size" only its
+# size (Parquet page checksums are still verified as pages are read), "none" nothing.
+VERIFY = ("crc", "size", "none")
 
 
-class ShardError(ValueError):
-    """A shard folder or file is missing, incomplete or of another schema version."""
-
-
-def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
-    path = Path(folder) / MANIFEST
-    if not path.exists():
-        raise ShardError(f"{folder}: no {MANIFEST}; not a completed kemp shard folder")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ShardError(f"{path}: not valid JSON ({exc})") from exc
-    if manifest.get("schema") != SCHEMA_NAME or manifest.get("schema_version") != SCHEMA_VERSION:
-        raise ShardError(f"{path}: schema {manifest.get('schema')!r} version {manifest.get('schema_version')!r}, "
-                         f"this kemp reads {SCHEMA_NAME!r} version {SCHEMA_VERSION}")
-    return manifest
-
-
-def shard_files(folder: str | os.PathLike[str]) -> list[Path]:
-    """The shard files listed in the folder's manifest, in order."""
+def shard_files(folder: str | os.PathLike[str], verify: str = "size") -> list[Path]:
+    """The samples files listed in the folder's manifest, in order, checked as `verify` says."""
     manifest = read_manifest(folder)
-    files = [Path(folder) / s["file"] for s in manifest["shards"]]
-    missing = [f.name for f in files if not f.exists()]
-    if missing:
-        raise ShardError(f"{folder}: shard files listed in the manifest are missing: {', '.join(missing[:5])}")
-    return files
+    return [_checked(folder, shard["file"], shard["bytes"], shard["crc32c"], verify) for shard in manifest["shards"]]
 
 
-def _arrow_to_numpy(batch: pa.RecordBatch | pa.Table, schema: pa.Schema) -> dict[str, np.ndarray]:
+def _checked(folder: str | os.PathLike[str], rel: str, size: int, crc: str, verify: str) -> Path:
+    if verify == "crc":
+        return verify_file(folder, rel, size, crc)
+    if verify == "size":
+        return check_size(folder, rel, size)
+    if verify == "none":
+        return Path(folder) / rel
+    raise ValueError(f"verify must be one of {', '.join(VERIFY)}, not {verify!r}")
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _arrow_to_numpy(batch: pa.RecordBatch | pa.Table) -> dict[str, np.ndarray]:
     out = {}
     for name in batch.schema.names:
         col = batch.column(name)
         if isinstance(col, pa.ChunkedArray):
             col = col.combine_chunks()
-        field = schema.field(name)
         if pa.types.is_fixed_size_list(col.type):
-            shape = shape_of(field)
-            flat = col.flatten().to_numpy(zero_copy_only=False)
-            out[name] = flat.reshape(len(col), *shape)
+            shape, _ = shape_of(col.type)
+            flat = col
+            for _ in shape:
+                flat = flat.flatten()  # honours slice offsets at every level
+            out[name] = flat.to_numpy(zero_copy_only=False).reshape(len(col), *shape)
         elif pa.types.is_string(col.type) or pa.types.is_dictionary(col.type):
             out[name] = np.asarray(col.to_pylist(), dtype=object)
         else:
@@ -68,8 +67,11 @@ _ARROW_MAGIC = b"ARROW1"
 
 
 def _arrow_error(path: Path, exc: BaseException) -> ShardError:
-    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    return ShardError(f"{path}: not a readable Arrow IPC shard file (corrupt or truncated?): {first}")
+    return ShardError(f"{path}: not a readable Arrow IPC shard file (corrupt or truncated?): {_first_line(exc)}")
+
+
+def _parquet_error(path: Path, exc: BaseException) -> ShardError:
+    return ShardError(f"{path}: not a readable Parquet shard file (damaged or truncated?): {_first_line(exc)}")
 
 
 def _check_schema_metadata(path: Path, schema: pa.Schema) -> None:
@@ -125,12 +127,36 @@ def _iter_arrow_file(path: Path, batch_size: int,
             rows += batch.num_rows
             while rows >= batch_size:
                 table = pa.Table.from_batches(pending)
-                yield _arrow_to_numpy(table.slice(0, batch_size), schema)
+                yield _arrow_to_numpy(table.slice(0, batch_size))
                 pending, rows = table.slice(batch_size).to_batches(), rows - batch_size
         if rows:
-            yield _arrow_to_numpy(pa.Table.from_batches(pending), schema)
+            yield _arrow_to_numpy(pa.Table.from_batches(pending))
     finally:
         source.close()  # buffers still in use keep their part of the mapping alive
+
+
+def _iter_parquet_file(path: Path, batch_size: int,
+                       columns: Sequence[str] | None) -> Iterator[dict[str, np.ndarray]]:
+    """Batches of a Parquet shard, one row group at a time, every page's CRC checked as it is read."""
+    try:
+        pf = pq.ParquetFile(path, page_checksum_verification=True)
+        _check_schema_metadata(path, pf.schema_arrow)
+        names = [n for n in dict.fromkeys(columns) if n in pf.schema_arrow.names] if columns else None
+        for batch in pf.iter_batches(batch_size=batch_size, columns=names):
+            yield _arrow_to_numpy(batch)
+    except (OSError, pa.ArrowException) as exc:
+        raise _parquet_error(path, exc) from exc
+
+
+def _read_npz(path: Path, columns: Sequence[str] | None) -> dict[str, np.ndarray]:
+    """The arrays of an NPZ shard (every member's zip CRC-32 is checked as it is read)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = [n for n in dict.fromkeys(columns) if n in z.files] if columns else list(z.files)
+            return {n: z[n] for n in names}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ShardError(f"{path}: not a readable NPZ shard file (damaged or truncated?): {_first_line(exc)}") \
+            from exc
 
 
 def iter_batches(
@@ -139,6 +165,7 @@ def iter_batches(
     columns: Sequence[str] | None = None,
     *,
     shards: Sequence[int] | None = None,
+    verify: str = "crc",
 ) -> Iterator[dict[str, np.ndarray]]:
     """Yield dicts of numpy arrays (leading axis: samples, at most `batch_size`) from a shard folder.
 
@@ -146,28 +173,28 @@ def iter_batches(
     or one shard at a time (NPZ), so memory stays bounded by the batch and row-group size. `columns` selects a
     subset. String columns come back as object arrays. `shards` reads only those shards (indices into the
     manifest's list, in the order given), so that several readers (data-loader workers) can split a folder
-    between them.
+    between them. `verify` (one of VERIFY): what is checked of each file against the manifest before it is
+    read; the default, its size and CRC-32C, means a damaged file is an error naming it, never other numbers.
     """
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
-    files = shard_files(folder)
+    if verify not in VERIFY:
+        raise ValueError(f"verify must be one of {', '.join(VERIFY)}, not {verify!r}")
+    manifest = read_manifest(folder)
+    entries = manifest["shards"]
     if shards is not None:
-        bad = [i for i in shards if not 0 <= i < len(files)]
+        bad = [i for i in shards if not 0 <= i < len(entries)]
         if bad:
-            raise ShardError(f"{folder}: no shard {bad[0]} (the folder has {len(files)})")
-        files = [files[i] for i in shards]
-    for path in files:
+            raise ShardError(f"{folder}: no shard {bad[0]} (the folder has {len(entries)})")
+        entries = [entries[i] for i in shards]
+    for entry in entries:  # each file is checked just before it is read
+        path = _checked(folder, entry["file"], entry["bytes"], entry["crc32c"], verify)
         if path.suffix == ".parquet":
-            pf = pq.ParquetFile(path)
-            schema = pf.schema_arrow
-            for batch in pf.iter_batches(batch_size=batch_size, columns=list(columns) if columns else None):
-                yield _arrow_to_numpy(batch, schema)
+            yield from _iter_parquet_file(path, batch_size, columns)
         elif path.suffix == ".arrow":
             yield from _iter_arrow_file(path, batch_size, columns)
         elif path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                names = list(columns) if columns else [n for n in z.files]
-                data = {n: z[n] for n in names}
+            data = _read_npz(path, columns)
             n = len(next(iter(data.values()))) if data else 0
             for start in range(0, n, batch_size):
                 yield {k: (v[start : start + batch_size].astype(object) if v.dtype.kind == "U"

@@ -1,5 +1,5 @@
-"""Per-scenario ground-truth tracks, stored beside each shard (`tracks-00003-of-00016.parquet`; `.arrow`, an
-Arrow IPC file, beside `--format arrow` shards).
+"""Per-scenario ground-truth tracks, stored beside each shard (`tracks/part-00003-of-00016.parquet` beside
+`samples/part-00003-of-00016.*`; `.arrow`, an Arrow IPC file, beside `--format arrow` shards).
 
 Scoring needs more than the target's own future: the WOMD overlap rate checks every object valid at the
 current step, and the trajectory type and miss thresholds need world-frame states. So every shard has a
@@ -23,6 +23,7 @@ import pyarrow.parquet as pq
 
 from kemp_data._numba import njit
 from kemp_data.scene import Scene
+from kemp_data.shards.manifest import ShardError, read_manifest, verify_file
 from kemp_data.shards.writer import ipc_codec, parquet_compression
 
 # Feature order of `states`, the one the official WOMD metrics op takes.
@@ -173,14 +174,6 @@ SCHEMA = pa.schema([
 ], metadata={"kemp_table": "scenario-tracks", "kemp_tracks_layout": str(TRACKS_LAYOUT)})
 
 
-
-def tracks_name(shard_file: str) -> str:
-    """`part-00003-of-00016.parquet` → `tracks-00003-of-00016.parquet`; Arrow shards get Arrow tracks files
-    (`.arrow`), every other format Parquet."""
-    stem, _, ext = shard_file.partition(".")
-    return "tracks-" + stem[len("part-"):] + (".arrow" if ext == "arrow" else ".parquet")
-
-
 class _Row(NamedTuple):
     """One scenario's row as the writer holds it until the next flush (states split by dtype, flat)."""
 
@@ -226,7 +219,8 @@ class TracksWriter:
                 compression=ipc_codec(compression or "lz4"), use_threads=False))
         else:
             self._writer = pq.ParquetWriter(self._tmp, SCHEMA, **parquet_compression(compression or "zstd"),
-                                            use_dictionary=["dataset"], write_statistics=_STATISTICS)
+                                            use_dictionary=["dataset"], write_statistics=_STATISTICS,
+                                            write_page_checksum=True)
         self._rows: list[_Row] = []
 
     def write(self, st: ScenarioTracks) -> None:
@@ -302,17 +296,26 @@ def _lists(col: pa.Array) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _batches(path: str | os.PathLike[str]) -> Iterator[pa.RecordBatch]:
-    if str(path).endswith(".arrow"):
-        with pa.memory_map(str(path)) as source:
-            reader = ipc.open_file(source)
-            for i in range(reader.num_record_batches):
-                yield reader.get_batch(i)
-    else:
-        yield from pq.ParquetFile(path).iter_batches(batch_size=64)
+    """The record batches of a tracks file; any read error (a damaged or truncated file) names the file."""
+    try:
+        if str(path).endswith(".arrow"):
+            with pa.memory_map(str(path)) as source:
+                reader = ipc.open_file(source)
+                for i in range(reader.num_record_batches):
+                    batch = reader.get_batch(i)
+                    batch.validate(full=True)
+                    yield batch
+        else:
+            yield from pq.ParquetFile(path, page_checksum_verification=True).iter_batches(batch_size=64)
+    except (OSError, pa.ArrowException) as exc:
+        text = str(exc).strip()
+        raise ShardError(f"{path}: not a readable ground-truth tracks table (damaged or truncated?): "
+                         f"{text.splitlines()[0] if text else type(exc).__name__}") from exc
 
 
 def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
-    """Yield the ScenarioTracks rows of one tracks file (Parquet or Arrow IPC, by its name; either layout)."""
+    """Yield the ScenarioTracks rows of one tracks file (Parquet or Arrow IPC, by its name; either layout).
+    Nothing checks the whole file here: `iter_scenario_tracks` checks it against its folder's manifest."""
     for batch in _batches(path):
         names_in = batch.schema.names
         scalars = {k: batch.column(k).to_pylist() for k in ("dataset", "scenario_id", "current_index",
@@ -349,13 +352,20 @@ def read_tracks_file(path: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
             )
 
 
-def iter_scenario_tracks(folder: str | os.PathLike[str]) -> Iterator[ScenarioTracks]:
-    """Every scenario's ground-truth tracks of a shard folder, in shard order."""
-    from kemp_data.shards.reader import ShardError, read_manifest
-
+def tracks_files(folder: str | os.PathLike[str], *, verify: bool = True) -> list[Path]:
+    """The ground-truth tracks files of a shard folder, in shard order. `verify`: every one is checked in full
+    (size and CRC-32C against the manifest) first, so that a damaged table is an error naming it before anything
+    is read from any of them."""
     manifest = read_manifest(folder)
-    for shard in manifest["shards"]:
-        path = Path(folder) / shard.get("tracks_file", tracks_name(shard["file"]))
-        if not path.exists():
-            raise ShardError(f"{path}: missing (the ground-truth tracks of shard {shard['file']})")
+    if not verify:
+        return [Path(folder) / shard["tracks_file"] for shard in manifest["shards"]]
+    return [verify_file(folder, shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"])
+            for shard in manifest["shards"]]
+
+
+def iter_scenario_tracks(folder: str | os.PathLike[str], *, verify: bool = True) -> Iterator[ScenarioTracks]:
+    """Every scenario's ground-truth tracks of a shard folder, in shard order; with `verify` (the default)
+    every tracks file is checked against the manifest before the first row is yielded (scoring relies on
+    this: a damaged table can never change a metric)."""
+    for path in tracks_files(folder, verify=verify):
         yield from read_tracks_file(path)

@@ -1,6 +1,6 @@
-"""Shard writers: Parquet (default: fixed-size list columns, zstd), Arrow IPC files (the same schema, lz4
-buffer compression; memory-mappable) and NPZ, written under a temporary name and renamed only when complete,
-so a crash never leaves a file that looks done."""
+"""Shard writers: Parquet (default: nested fixed-size list columns, zstd, page checksums), Arrow IPC files (the
+same schema, lz4 buffer compression; memory-mappable) and NPZ, written under a temporary name and renamed only
+when complete, so a crash never leaves a file that looks done."""
 
 from __future__ import annotations
 
@@ -9,17 +9,16 @@ import os
 import zipfile
 from pathlib import Path
 
-import google_crc32c
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
-from kemp_data.shards.schema import COLUMNS, arrow_schema, columns
+from kemp_data.shards.manifest import EXTENSION
+from kemp_data.shards.schema import COLUMNS, arrow_schema, columns, shape_of
 from kemp_data.vectorize.config import VectorizeConfig
 
-FORMATS = ("parquet", "npz", "arrow")
-EXTENSION = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}
+FORMATS = tuple(EXTENSION)
 
 
 # zstd level of the Parquet files (shards and tracks tables). -1, the first of zstd's fast levels, writes a
@@ -76,19 +75,16 @@ def ipc_codec(compression: str) -> pa.Codec | None:
     return pa.Codec("zstd") if compression == "zstd" else arrow_codec()
 
 
-def shard_name(index: int, total: int, fmt: str) -> str:
-    return f"part-{index:05d}-of-{total:05d}{EXTENSION[fmt]}"
-
-
 _FLAT, _FIXED_LIST, _STRING = 0, 1, 2
 
+# Per field: (name, kind, leaf value type, the fixed-size list types from the innermost out).
+_Plan = tuple[tuple[str, int, pa.DataType, tuple[pa.DataType, ...]], ...]
+_PLANS: dict[int, tuple[pa.Schema, _Plan]] = {}
 
-_PLANS: dict[int, tuple[pa.Schema, tuple[tuple[str, int, pa.DataType, pa.DataType], ...]]] = {}
 
-
-def _arrow_plan(schema: pa.Schema) -> tuple[tuple[str, int, pa.DataType, pa.DataType], ...]:
-    """Per field of `schema`: (name, kind, value type, type), looked up once per schema object rather than per
-    batch (the type accessors cost more than the conversions of a small batch; hashing a schema does too)."""
+def _arrow_plan(schema: pa.Schema) -> _Plan:
+    """Per field of `schema`: (name, kind, leaf type, list types), looked up once per schema object rather than
+    per batch (the type accessors cost more than the conversions of a small batch; hashing a schema does too)."""
     hit = _PLANS.get(id(schema))
     if hit is not None and hit[0] is schema:
         return hit[1]
@@ -96,11 +92,15 @@ def _arrow_plan(schema: pa.Schema) -> tuple[tuple[str, int, pa.DataType, pa.Data
     for field in schema:
         t = field.type
         if pa.types.is_fixed_size_list(t):
-            plan.append((field.name, _FIXED_LIST, t.value_type, t))
+            lists = []
+            while pa.types.is_fixed_size_list(t):
+                lists.append(t)
+                t = t.value_type
+            plan.append((field.name, _FIXED_LIST, t, tuple(reversed(lists))))
         elif pa.types.is_string(t):
-            plan.append((field.name, _STRING, t, t))
+            plan.append((field.name, _STRING, t, ()))
         else:
-            plan.append((field.name, _FLAT, t, t))
+            plan.append((field.name, _FLAT, t, ()))
     if len(_PLANS) >= 8:
         _PLANS.clear()
     _PLANS[id(schema)] = (schema, tuple(plan))
@@ -108,18 +108,20 @@ def _arrow_plan(schema: pa.Schema) -> tuple[tuple[str, int, pa.DataType, pa.Data
 
 
 def to_arrow(batch: dict[str, np.ndarray], schema: pa.Schema) -> pa.RecordBatch:
-    """Column arrays (leading sample axis) → a RecordBatch of `schema` (fixed-size lists, flattened; numeric
-    arrays are wrapped without a copy)."""
+    """Column arrays (leading sample axis) → a RecordBatch of `schema` (nested fixed-size lists over the flat
+    values; numeric arrays are wrapped without a copy)."""
     arrays = []
-    for name, kind, value_type, t in _arrow_plan(schema):
+    for name, kind, value_type, lists in _arrow_plan(schema):
         a = batch[name]
         if kind == _FIXED_LIST:
-            flat = a.reshape(-1)  # a view when C-contiguous, else a C-contiguous copy
-            arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(flat, type=value_type), type=t))
+            arr = pa.array(a.reshape(-1), type=value_type)  # a view when C-contiguous, else a contiguous copy
+            for t in lists:
+                arr = pa.FixedSizeListArray.from_arrays(arr, type=t)
+            arrays.append(arr)
         elif kind == _STRING:
             arrays.append(pa.array([str(x) for x in a], pa.string()))
         else:
-            arrays.append(pa.array(np.ascontiguousarray(a), type=t))
+            arrays.append(pa.array(np.ascontiguousarray(a), type=value_type))
     return pa.RecordBatch.from_arrays(arrays, schema=schema)
 
 
@@ -129,20 +131,10 @@ def _float_encodings(schema: pa.Schema) -> dict[str, str]:
     default, is off for them (it never pays for coordinates): `use_dictionary` names scenario_id only."""
     out = {}
     for field in schema:
-        t = field.type.value_type if pa.types.is_fixed_size_list(field.type) else field.type
+        shape, t = shape_of(field.type)
         if pa.types.is_floating(t):
-            out[field.name + ".list.element" if pa.types.is_fixed_size_list(field.type) else field.name] = \
-                "BYTE_STREAM_SPLIT"
+            out[field.name + ".list.element" * len(shape)] = "BYTE_STREAM_SPLIT"
     return out
-
-
-def crc32c_file(path: Path) -> str:
-    """CRC-32C of a file as 8 hex digits (the checksum kept in manifests; hardware-accelerated)."""
-    c = google_crc32c.Checksum()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            c.update(chunk)
-    return c.hexdigest().decode()
 
 
 class ShardWriter:
@@ -174,7 +166,7 @@ class ShardWriter:
             self._writer = pq.ParquetWriter(
                 self._tmp, self.schema, **parquet_compression(self.compression),  # type: ignore[arg-type]
                 use_dictionary=["scenario_id"], write_statistics=["scenario_id", "track_id"],
-                column_encoding=_float_encodings(self.schema),
+                column_encoding=_float_encodings(self.schema), write_page_checksum=True,
             )
 
     def write(self, batch: dict[str, np.ndarray]) -> None:
@@ -238,6 +230,8 @@ class ShardWriter:
             for name in COLUMNS:
                 dtype, shape = shapes[name]
                 a = data[name] if self.rows else np.zeros((0, *shape), dtype)
+                if a.dtype == object:  # strings as read back from a shard (object arrays): store them as text
+                    a = a.astype(str)
                 buf = io.BytesIO()
                 np.lib.format.write_array(buf, np.ascontiguousarray(a), allow_pickle=False)
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))

@@ -47,6 +47,12 @@ class VectorizeConfig:
         hist, fut = DATASET_HORIZONS[dataset]
         return cls(**{"num_history": hist, "num_future": fut, **overrides})
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> VectorizeConfig:
+        """The inverse of `to_dict` (a manifest's "config")."""
+        return cls(**{**d, "target_types": tuple(ObjectType[t] for t in d.get("target_types", ())),
+                      "map_center_offset_m": tuple(d.get("map_center_offset_m", (30.0, 0.0)))})
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["target_types"] = [ObjectType(t).name for t in self.target_types]

@@ -43,8 +43,9 @@ def test_converts_the_real_folder(real_av1_dir: Path, tmp_path: Path) -> None:
     assert manifest["dataset"] == "av1" and len(manifest["sources"]) == 16
     assert [s["num_sources"] for s in manifest["shards"]] == [5, 5, 5, 1]
     assert manifest["config"]["num_history"] == 20 and manifest["config"]["num_future"] == 30
-    assert sorted(p.name for p in out.iterdir()) == ["manifest.json"] + [
-        f"{k}-{i:05d}-of-00004.parquet" for k in ("part", "tracks") for i in range(4)]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "samples", "tracks"]
+    assert sorted(str(p.relative_to(out)) for p in out.glob("*/*")) == [
+        f"{k}/part-{i:05d}-of-00004.parquet" for k in ("samples", "tracks") for i in range(4)]
 
 
 @pytest.mark.parametrize(("targets", "check"), [
@@ -63,8 +64,11 @@ def test_targets_option(real_av1_dir: Path, tmp_path: Path, targets: str, check)
 def test_output_is_deterministic(real_av1_dir: Path, tmp_path: Path) -> None:
     for name in ("a", "b"):
         assert run("av1", real_av1_dir, "--out", tmp_path / name, "--per-shard", "7", "-q").exit_code == 0
-    files = sorted(p.name for p in (tmp_path / "a").iterdir() if p.name != "manifest.json")
-    assert files == sorted(p.name for p in (tmp_path / "b").iterdir() if p.name != "manifest.json")
+    files = sorted(str(p.relative_to(tmp_path / "a")) for p in (tmp_path / "a").rglob("*")
+                   if p.is_file() and p.name != "manifest.json")
+    assert files == sorted(str(p.relative_to(tmp_path / "b")) for p in (tmp_path / "b").rglob("*")
+                           if p.is_file() and p.name != "manifest.json")
+    assert {f.split("/")[0] for f in files} == {"samples", "tracks"}
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 

@@ -75,7 +75,9 @@ def test_targets_option(split: Path, tmp_path: Path, targets: str) -> None:
 def test_output_is_deterministic(split: Path, tmp_path: Path) -> None:
     for name in ("a", "b"):
         assert run("av2", split, "--out", tmp_path / name, "--per-shard", "3", "-q").exit_code == 0
-    files = sorted(p.name for p in (tmp_path / "a").iterdir() if p.name != "manifest.json")
+    files = sorted(str(p.relative_to(tmp_path / "a")) for p in (tmp_path / "a").rglob("*")
+                   if p.is_file() and p.name != "manifest.json")
+    assert {f.split("/")[0] for f in files} == {"samples", "tracks"}
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 

@@ -95,8 +95,11 @@ def test_format_arrow(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
     assert result.exit_code == 0, result.output
     manifest = read_manifest(tmp_path / "o")
     assert manifest["format"] == "arrow"
-    assert [s["file"] for s in manifest["shards"]] == ["part-00000-of-00002.arrow", "part-00001-of-00002.arrow"]
-    assert all((tmp_path / "o" / s["file"]).exists() for s in manifest["shards"])
+    assert [s["file"] for s in manifest["shards"]] == ["samples/part-00000-of-00002.arrow",
+                                                       "samples/part-00001-of-00002.arrow"]
+    assert [s["tracks_file"] for s in manifest["shards"]] == ["tracks/part-00000-of-00002.arrow",
+                                                              "tracks/part-00001-of-00002.arrow"]
+    assert all((tmp_path / "o" / s[k]).is_file() for s in manifest["shards"] for k in ("file", "tracks_file"))
     parquet = run("womd", *womd_fixture_files, "--out", tmp_path / "p", "-q")
     assert parquet.exit_code == 0
     a, b = read_all(tmp_path / "o"), read_all(tmp_path / "p")
@@ -110,8 +113,11 @@ def test_format_npz(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
     assert result.exit_code == 0
     manifest = read_manifest(tmp_path / "o")
     assert manifest["format"] == "npz"
-    assert [s["file"] for s in manifest["shards"]] == ["part-00000-of-00002.npz", "part-00001-of-00002.npz"]
-    assert all((tmp_path / "o" / s["file"]).exists() for s in manifest["shards"])
+    assert [s["file"] for s in manifest["shards"]] == ["samples/part-00000-of-00002.npz",
+                                                       "samples/part-00001-of-00002.npz"]
+    assert [s["tracks_file"] for s in manifest["shards"]] == ["tracks/part-00000-of-00002.parquet",
+                                                              "tracks/part-00001-of-00002.parquet"]
+    assert all((tmp_path / "o" / s[k]).is_file() for s in manifest["shards"] for k in ("file", "tracks_file"))
 
 
 @pytest.mark.parametrize(
@@ -161,7 +167,9 @@ def test_overwrite(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
     assert run("womd", *womd_fixture_files, "--out", out, "-q").exit_code == 0
     result = run("womd", womd_fixture_files[0], "--out", out, "-q", "--overwrite", "--format", "npz")
     assert result.exit_code == 0, result.output
-    assert [s["file"] for s in read_manifest(out)["shards"]] == ["part-00000-of-00001.npz"]
+    assert [s["file"] for s in read_manifest(out)["shards"]] == ["samples/part-00000-of-00001.npz"]
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == [
+        "manifest.json", "samples/part-00000-of-00001.npz", "tracks/part-00000-of-00001.parquet"]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -213,11 +221,12 @@ def test_damaged_tf_example_file(tmp_path: Path, real_womd_example: Path) -> Non
 def test_existing_output_without_overwrite(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
     out = tmp_path / "o"
     assert run("womd", *womd_fixture_files, "--out", out, "-q").exit_code == 0
-    before = sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir())
+    before = sorted((str(p.relative_to(out)), p.stat().st_mtime_ns) for p in out.rglob("*"))
+    assert {name for name, _ in before} >= {"manifest.json", "samples", "tracks"}
     result = run("womd", *womd_fixture_files, "--out", out, "-q")
     line = assert_one_error_line(result, out)
     assert "--overwrite" in line
-    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
+    assert sorted((str(p.relative_to(out)), p.stat().st_mtime_ns) for p in out.rglob("*")) == before
 
 
 def test_overwrite_of_a_foreign_folder(tmp_path: Path, womd_fixture_files: list[Path]) -> None:

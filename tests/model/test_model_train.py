@@ -86,7 +86,7 @@ def test_run_directory_logs_and_validation(tmp_path: Path, womd_shards: Path) ->
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["step-00000002.pt", "step-00000004.pt"]
     config = json.loads((run / "config.json").read_text())
     assert config["model"]["variant"] == "KEMP-I-LSTM" and config["training"]["max_steps"] == 4
-    assert config["dataset"] == "womd" and config["shard_schema_version"] == 1
+    assert config["dataset"] == "womd" and config["shard_schema_version"] == 2
     events = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events if e["event"] != "checkpoint"] == ["start", "train", "val", "train", "val",
                                                                           "end"]
@@ -122,7 +122,7 @@ def test_checkpoint_round_trip(tmp_path: Path, womd_shards: Path, womd_batch: di
     model, meta = load_model(tmp_path / "run" / "last.pt")
     assert meta["model_config"] == tiny_model_config("KEMP-S")
     assert meta["train_config"].batch_size == 5 and meta["dataset"] == "womd"
-    assert (meta["num_history"], meta["num_future"], meta["shard_schema_version"]) == (11, 80, 1)
+    assert (meta["num_history"], meta["num_future"], meta["shard_schema_version"]) == (11, 80, 2)
     again = KempModel(meta["model_config"])
     again.load_state_dict(meta["model"])
     again.eval()
@@ -140,7 +140,7 @@ def test_checkpoint_refusals(tmp_path: Path, womd_shards: Path) -> None:
     train_tiny(womd_shards, tmp_path / "run", steps=1)
     data = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     for key, value, match in (("shard_schema_version", 0, "shard schema 'kemp-shards' version 0, but this kemp "
-                                                          "reads 'kemp-shards' version 1"),
+                                                          "reads 'kemp-shards' version 2"),
                               ("format_version", 9, "checkpoint format version 9"),
                               ("architecture_version", 0, "a model of architecture version 0"),
                               ("format", "other", "not a kemp model checkpoint")):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -13,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from kemp_data.pipeline import ConversionError
-from kemp_data.shards.writer import crc32c_file
+from kemp_data.shards.manifest import crc32c_file
 from kemp_data.womd import convert_womd
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "womd"
@@ -48,11 +49,18 @@ def _intact(out: Path) -> None:
     assert not list(out.glob(".staging-*"))
 
 
+def _visible_files(out: Path) -> dict[str, bytes]:
+    """Every file of the folder (samples/ and tracks/ included) but the hidden ones, by relative path."""
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(out).parts)}
+
+
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_file_size_limit(tmp_path: Path, workers: str) -> None:
     out = tmp_path / "out"
     line = _one_line_error(_cli(out, "--workers", workers, fsize=60_000))
-    assert "part-0000" in line and "cannot write the shard: file too large" in line
+    assert re.search(rf"{re.escape(str(out))}/(samples|tracks)/part-0000\d-of-00002\.parquet: cannot write the "
+                     r"shard: file too large", line), line
     assert "no shard of this run was committed" in line
     assert not out.exists()
 
@@ -76,11 +84,12 @@ def test_full_disk_leaves_the_previous_output_intact(tiny_disk: Path) -> None:
     out = tiny_disk / "out"
     convert_womd([FIXTURES], out)  # ~390 kB: fits
     _intact(out)
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    before = _visible_files(out)
+    assert {p.name for p in out.iterdir()} == {"manifest.json", "samples", "tracks"}
     line = _one_line_error(_cli(out, "--overwrite", "--workers", "2"))
     assert "no space left on the output device" in line and str(out) in line
     _intact(out)
-    assert {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")} == before
+    assert _visible_files(out) == before
 
 
 def test_full_disk_fresh_folder(tiny_disk: Path) -> None:

@@ -71,8 +71,10 @@ def test_workers_give_the_serial_bytes_in_arrow_format(womd_inputs: Path, tmp_pa
     convert_womd([womd_inputs], tmp_path / "one", skip_corrupt=True, fmt="arrow", records_per_shard=records_per_shard)
     convert_womd([womd_inputs], tmp_path / "two", skip_corrupt=True, fmt="arrow", workers=2,
                  records_per_shard=records_per_shard)
-    parts = sorted((tmp_path / "two").glob("part-*"))
+    parts = sorted((tmp_path / "two" / "samples").glob("part-*"))
     assert len(parts) >= 5 and {p.suffix for p in parts} == {".arrow"}
+    tracks = sorted((tmp_path / "two" / "tracks").glob("part-*"))
+    assert [p.name for p in tracks] == [p.name for p in parts]  # Arrow tracks tables beside Arrow shards
     same_folder(tmp_path / "one", tmp_path / "two")
     assert len(read_all(tmp_path / "two")["track_id"]) == len(read_all(tmp_path / "one")["track_id"]) > 0
 

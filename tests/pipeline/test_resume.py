@@ -80,7 +80,8 @@ def test_sigkill_then_resume_gives_the_uninterrupted_output(inputs: Path, uninte
     staging = next(out.glob(".staging-*"))
     done = sorted(p.name for p in (staging / "done").glob("*.json"))
     assert 3 <= len(done) < NUM_FILES
-    assert not list(out.glob("part-*")), "nothing is committed before every shard is done"
+    assert not list(out.glob("part-*")) and not list(out.glob("samples/*")) and not list(out.glob("tracks/*")), \
+        "nothing is committed before every shard is done"
 
     # Without --resume the interrupted run is not silently discarded.
     rerun = subprocess.run(_cli(inputs, "--out", out, "-q"), capture_output=True, text=True, timeout=120,
@@ -90,7 +91,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_output(inputs: Path, uninte
     assert len(rerun.stderr.strip().splitlines()) == 1
 
     # Damage one finished shard: resume must notice (CRC-32C) and convert it again.
-    damaged = staging / done[0].removesuffix(".json")
+    damaged = staging / "samples" / done[0].removesuffix(".json")
     data = bytearray(damaged.read_bytes())
     data[len(data) // 2] ^= 0x55
     damaged.write_bytes(bytes(data))
@@ -148,9 +149,9 @@ def test_resume_of_a_damaged_finished_folder_says_so(inputs: Path, tmp_path: Pat
     out = tmp_path / "out"
     files = sorted(inputs.iterdir())[:2]
     convert_womd(files, out)
-    shard = out / "part-00001-of-00002.parquet"
+    shard = out / "samples" / "part-00001-of-00002.parquet"
     shard.write_bytes(shard.read_bytes()[:-10])
-    with pytest.raises(ConversionError, match=r"part-00001-of-00002\.parquet: missing or does not match"):
+    with pytest.raises(ConversionError, match=r"samples/part-00001-of-00002\.parquet: missing or does not match"):
         convert_womd(files, out, resume=True)
 
 

@@ -25,7 +25,9 @@ def local(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _shards_equal(a: Path, b: Path) -> dict:
     """Same shards and tracks tables; the manifests differ only in how the sources are named."""
-    for name in sorted(p.name for p in a.glob("*.parquet")):
+    names = sorted(str(p.relative_to(a)) for p in a.glob("*/*.parquet"))
+    assert {n.split("/")[0] for n in names} == {"samples", "tracks"}
+    for name in names:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     ma, mb = (json.loads((d / "manifest.json").read_text()) for d in (a, b))
     assert ma["shards"] == mb["shards"]

@@ -58,7 +58,10 @@ def test_every_codec_writes_the_same_data(reference: Path, womd_fixture_files: l
         with pa.memory_map(str(shard)) as source:
             whole = source.read_buffer()
             source.seek(0)
-            values = ipc.open_file(source).get_batch(0).column("map_xy").values.buffers()[1]
+            col = ipc.open_file(source).get_batch(0).column("map_xy")
+            while pa.types.is_fixed_size_list(col.type):  # nested lists, (M, P, 2): down to the float values
+                col = col.values
+            values = col.buffers()[1]
             inside = whole.address <= values.address < whole.address + whole.size
         assert inside == (compression == "none")
 

@@ -17,9 +17,10 @@ import pytest
 from kemp_data.io.tfrecord import TFRecordError, encode_record, read_tfrecord, write_tfrecord
 from kemp_data.pipeline import ConversionError
 from kemp_data.scene import ObjectType
+from kemp_data.shards.manifest import EXTENSION, crc32c_file, part_name, samples_file, tracks_file
 from kemp_data.shards.reader import ShardError, iter_batches, read_all, read_manifest, shard_files
-from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, arrow_schema, columns
-from kemp_data.shards.writer import ShardWriter, shard_name
+from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, arrow_schema, columns, shape_of
+from kemp_data.shards.writer import ShardWriter
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
 from kemp_data.womd import WomdFormatError, convert_womd, read_womd_file
@@ -115,18 +116,18 @@ def test_arrow_file_carries_the_parquet_schema_in_128_row_batches(tmp_path: Path
     assert a.schema.equals(arrow_schema(CONFIG), check_metadata=True)  # the writer's schema, metadata and all
     assert a.schema.equals(p.schema_arrow) and a.schema.metadata == p.schema_arrow.metadata
     assert [f.metadata for f in a.schema] == [f.metadata for f in p.schema_arrow]
-    assert json.loads(a.schema.field("map_xy").metadata[b"shape"]) == [256, 20, 2]
+    assert shape_of(a.schema.field("map_xy").type) == ((256, 20, 2), pa.float32())  # the shape is in the type
     assert a.schema.metadata[b"kemp_schema_version"] == str(SCHEMA_VERSION).encode()
     assert [a.get_batch(i).num_rows for i in range(a.num_record_batches)] == \
         [p.metadata.row_group(i).num_rows for i in range(p.metadata.num_row_groups)]
     # More than one row group's worth: batches of the Parquet writer's row groups, 128 rows (the last shorter).
     batch, _ = vectorize_scene(next(read_womd_file(womd_fixture_files[0])).scene, CONFIG)
     for fmt in ("parquet", "arrow"):
-        with ShardWriter(tmp_path / shard_name(0, 1, fmt), CONFIG, fmt) as w:
+        with ShardWriter(tmp_path / part_name(0, 1, EXTENSION[fmt]), CONFIG, fmt) as w:
             for _ in range(50):
                 w.write(batch)
-    a = ipc.open_file(pa.memory_map(str(tmp_path / shard_name(0, 1, "arrow"))))
-    p = pq.ParquetFile(tmp_path / shard_name(0, 1, "parquet"))
+    a = ipc.open_file(pa.memory_map(str(tmp_path / part_name(0, 1, ".arrow"))))
+    p = pq.ParquetFile(tmp_path / part_name(0, 1, ".parquet"))
     sizes = [a.get_batch(i).num_rows for i in range(a.num_record_batches)]
     assert sizes == [p.metadata.row_group(i).num_rows for i in range(p.metadata.num_row_groups)]
     assert sum(sizes) == 50 * len(batch["track_id"]) and max(sizes) == 128 and len(sizes) > 2
@@ -138,7 +139,7 @@ def test_arrow_writer_is_byte_deterministic(tmp_path: Path, womd_fixture_files: 
     batch, _ = vectorize_scene(next(read_womd_file(womd_fixture_files[0])).scene, CONFIG)
     digests = []
     for run in ("a", "b"):
-        path = tmp_path / run / shard_name(0, 1, "arrow")
+        path = tmp_path / run / part_name(0, 1, ".arrow")
         path.parent.mkdir()
         with ShardWriter(path, CONFIG, "arrow") as w:
             for _ in range(30):
@@ -151,7 +152,7 @@ def test_arrow_writer_is_byte_deterministic(tmp_path: Path, womd_fixture_files: 
 def _corrupt_copy(tmp_path: Path, converted: dict[str, Path], damage) -> Path:  # noqa: ANN001
     folder = tmp_path / "copy"
     shutil.copytree(converted["arrow"], folder)
-    path = folder / "part-00001-of-00002.arrow"
+    path = folder / "samples" / "part-00001-of-00002.arrow"
     path.write_bytes(damage(path.read_bytes()))
     return folder
 
@@ -164,8 +165,15 @@ def _corrupt_copy(tmp_path: Path, converted: dict[str, Path], damage) -> Path:  
 )
 def test_corrupt_arrow_shard_names_the_file(tmp_path: Path, converted: dict[str, Path], damage) -> None:  # noqa: ANN001
     folder = _corrupt_copy(tmp_path, converted, damage)
-    with pytest.raises(ShardError, match=r"part-00001-of-00002\.arrow: not a readable Arrow IPC shard file") as info:
+    # Checked against the manifest (the default) before it is read: its size or its CRC-32C.
+    with pytest.raises(ShardError, match=r"samples/part-00001-of-00002\.arrow: (\d[\d,]* bytes, the manifest says "
+                                         r"[\d,]+ \(truncated or replaced\)|damaged: CRC-32C)") as info:
         read_all(folder)
+    assert "\n" not in str(info.value)
+    # Unchecked, the Arrow reader itself still refuses it, naming it.
+    with pytest.raises(ShardError, match=r"samples/part-00001-of-00002\.arrow: not a readable Arrow IPC shard "
+                                         r"file") as info:
+        list(iter_batches(folder, verify="none"))
     assert "\n" not in str(info.value)
     assert len(list(iter_batches(folder, shards=[0]))) > 0  # the intact shard still reads
 
@@ -173,12 +181,16 @@ def test_corrupt_arrow_shard_names_the_file(tmp_path: Path, converted: dict[str,
 def test_arrow_shard_of_another_schema_is_refused(tmp_path: Path, converted: dict[str, Path]) -> None:
     folder = tmp_path / "copy"
     shutil.copytree(converted["arrow"], folder)
-    path = folder / "part-00000-of-00002.arrow"
+    path = folder / "samples" / "part-00000-of-00002.arrow"
     table = ipc.open_file(pa.memory_map(str(path))).read_all()
     meta = dict(table.schema.metadata)
     meta[b"kemp_schema_version"] = str(SCHEMA_VERSION + 1).encode()
     with ipc.new_file(str(path), table.schema.with_metadata(meta)) as w:
         w.write_table(table.replace_schema_metadata(meta))
+    # A file another kemp wrote, listed as it is (so that the file's own schema check is what refuses it).
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["shards"][0].update(bytes=path.stat().st_size, crc32c=crc32c_file(path))
+    (folder / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(ShardError, match=rf"part-00000-of-00002\.arrow: schema 'kemp-shards' version "
                                          rf"'{SCHEMA_VERSION + 1}', this kemp reads 'kemp-shards' version"):
         read_all(folder)
@@ -189,10 +201,10 @@ def test_ground_truth_of_an_arrow_folder(converted: dict[str, Path]) -> None:
     others): the same for every shard format."""
     from kemp_metrics.ground_truth import load_scenario_tracks
 
-    assert sorted(p.name for p in converted["arrow"].glob("tracks-*")) == [
-        "tracks-00000-of-00002.arrow", "tracks-00001-of-00002.arrow"]
-    assert sorted(p.name for p in converted["npz"].glob("tracks-*")) == [
-        "tracks-00000-of-00002.parquet", "tracks-00001-of-00002.parquet"]
+    assert sorted(str(p.relative_to(converted["arrow"])) for p in (converted["arrow"] / "tracks").iterdir()) == [
+        "tracks/part-00000-of-00002.arrow", "tracks/part-00001-of-00002.arrow"]
+    assert sorted(str(p.relative_to(converted["npz"])) for p in (converted["npz"] / "tracks").iterdir()) == [
+        "tracks/part-00000-of-00002.parquet", "tracks/part-00001-of-00002.parquet"]
 
     want = load_scenario_tracks([converted["parquet"]])
     got = load_scenario_tracks([converted["arrow"]])
@@ -237,7 +249,7 @@ def test_parquet_file_carries_schema_and_shapes(converted: dict[str, Path]) -> N
     assert meta[b"kemp_schema"] == SCHEMA_NAME.encode()
     assert meta[b"kemp_schema_version"] == str(SCHEMA_VERSION).encode()
     assert json.loads(meta[b"kemp_vectorize_config"]) == CONFIG.to_dict()
-    assert json.loads(pf.schema_arrow.field("map_xy").metadata[b"shape"]) == [256, 20, 2]
+    assert shape_of(pf.schema_arrow.field("map_xy").type) == ((256, 20, 2), pa.float32())
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -245,9 +257,14 @@ def test_parquet_file_carries_schema_and_shapes(converted: dict[str, Path]) -> N
 
 
 def test_shard_names() -> None:
-    assert shard_name(0, 2, "parquet") == "part-00000-of-00002.parquet"
-    assert shard_name(15, 16, "npz") == "part-00015-of-00016.npz"
-    assert shard_name(3, 16, "arrow") == "part-00003-of-00016.arrow"
+    assert part_name(0, 2, ".parquet") == "part-00000-of-00002.parquet"
+    assert samples_file(0, 2, "parquet") == "samples/part-00000-of-00002.parquet"
+    assert samples_file(15, 16, "npz") == "samples/part-00015-of-00016.npz"
+    assert samples_file(3, 16, "arrow") == "samples/part-00003-of-00016.arrow"
+    # The tracks table beside each shard: Arrow IPC beside Arrow shards, Parquet beside the others.
+    assert tracks_file(3, 16, "parquet") == "tracks/part-00003-of-00016.parquet"
+    assert tracks_file(3, 16, "npz") == "tracks/part-00003-of-00016.parquet"
+    assert tracks_file(3, 16, "arrow") == "tracks/part-00003-of-00016.arrow"
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -256,11 +273,12 @@ def test_manifest_describes_sources_and_shards(converted: dict[str, Path], womd_
     folder = converted[fmt]
     manifest = read_manifest(folder)
     ext = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}[fmt]
-    names = sorted(p.name for p in folder.iterdir())
-    assert [n for n in names if n.startswith("part-")] == [f"part-00000-of-00002{ext}", f"part-00001-of-00002{ext}"]
-    # Nothing else but the manifest and the companion files the manifest lists (no temporary or staging files).
+    assert sorted(p.name for p in folder.iterdir()) == ["manifest.json", "samples", "tracks"]  # nothing else on top
+    assert sorted(str(p.relative_to(folder)) for p in (folder / "samples").iterdir()) == [
+        f"samples/part-00000-of-00002{ext}", f"samples/part-00001-of-00002{ext}"]
+    # Nothing else but the manifest and the files the manifest lists (no temporary or staging files).
     listed = {v for shard in manifest["shards"] for k, v in shard.items() if k.endswith("file")}
-    assert set(names) <= {"manifest.json"} | listed
+    assert {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()} == {"manifest.json"} | listed
     assert manifest["schema"] == SCHEMA_NAME and manifest["schema_version"] == SCHEMA_VERSION
     assert manifest["dataset"] == "womd" and manifest["format"] == fmt and manifest["decoder"] == "numba"
     assert manifest["config"] == CONFIG.to_dict()
@@ -272,15 +290,16 @@ def test_manifest_describes_sources_and_shards(converted: dict[str, Path], womd_
         assert src["records"] == 2 and src["skipped_records"] == 0
     expected = _expected_samples(womd_fixture_files, CONFIG)
     for i, (shard, path) in enumerate(zip(manifest["shards"], womd_fixture_files, strict=True)):
-        assert shard["file"] == f"part-{i:05d}-of-00002{ext}"
+        assert shard["file"] == f"samples/part-{i:05d}-of-00002{ext}" == samples_file(i, 2, fmt)
+        assert shard["tracks_file"] == tracks_file(i, 2, fmt)
         assert shard["source"] == i
         assert shard["scenarios"] == 2
         assert shard["samples"] == len(_expected_samples([path], CONFIG)["track_id"])
         assert shard["bytes"] == (folder / shard["file"]).stat().st_size
         check_crc32c(shard, folder / shard["file"])
-        if "tracks_file" in shard:  # the ground-truth companion file (docs/shards.md)
-            assert shard["tracks_bytes"] == (folder / shard["tracks_file"]).stat().st_size
-            check_crc32c(shard, folder / shard["tracks_file"], "tracks_crc32c")
+        # The ground-truth tracks table (docs/shards.md).
+        assert shard["tracks_bytes"] == (folder / shard["tracks_file"]).stat().st_size
+        check_crc32c(shard, folder / shard["tracks_file"], "tracks_crc32c")
     totals = manifest["totals"]
     assert totals["samples"] == sum(s["samples"] for s in manifest["shards"]) == len(expected["track_id"])
     assert totals["scenarios"] == sum(s["scenarios"] for s in manifest["shards"]) == 4
@@ -310,11 +329,12 @@ def test_same_input_gives_byte_identical_shards(tmp_path: Path, womd_fixture_fil
     again = tmp_path / "again"
     convert_womd(womd_fixture_files, again, CONFIG, fmt=fmt)
     first, second = shard_files(converted[fmt]), shard_files(again)
-    assert [p.name for p in first] == [p.name for p in second]
+    assert [p.relative_to(converted[fmt]) for p in first] == [p.relative_to(again) for p in second]
     assert [sha256(p) for p in first] == [sha256(p) for p in second]
-    # Every data file of the folder (shards and their companions), not only the ones the manifest lists first.
-    data_a = {p.name: sha256(p) for p in converted[fmt].glob("*-of-*")}
-    assert data_a == {p.name: sha256(p) for p in again.glob("*-of-*")} and len(data_a) >= 2
+    # Every data file of the folder (samples and tracks tables), not only the ones the manifest lists first.
+    data_a = {str(p.relative_to(converted[fmt])): sha256(p) for p in converted[fmt].glob("*/*-of-*")}
+    assert data_a == {str(p.relative_to(again)): sha256(p) for p in again.glob("*/*-of-*")}
+    assert len(data_a) == 2 * len(first)
     a, b = read_manifest(converted[fmt]), read_manifest(again)
     assert a["shards"] == b["shards"]
 
@@ -342,9 +362,11 @@ def test_overwrite_replaces_every_old_shard(tmp_path: Path, womd_fixture_files: 
     out = tmp_path / "out"
     convert_womd(womd_fixture_files, out)
     convert_womd(womd_fixture_files[:1], out, fmt="npz", overwrite=True)
-    assert [p.name for p in shard_files(out)] == ["part-00000-of-00001.npz"]
-    assert sorted(p.name for p in out.glob("*-of-*")) == sorted(
-        v for shard in read_manifest(out)["shards"] for k, v in shard.items() if k.endswith("file"))
+    assert [str(p.relative_to(out)) for p in shard_files(out)] == ["samples/part-00000-of-00001.npz"]
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != "manifest.json") \
+        == sorted(v for shard in read_manifest(out)["shards"] for k, v in shard.items() if k.endswith("file")) \
+        == ["samples/part-00000-of-00001.npz", "tracks/part-00000-of-00001.parquet"]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "samples", "tracks"]
     assert read_manifest(out)["format"] == "npz"
     assert read_all(out)["track_id"].shape == (6,)
 
@@ -438,11 +460,14 @@ def test_skip_corrupt_converts_the_rest(tmp_path: Path, good_then_corrupt: list[
     ("edit", "pattern"),
     [
         (lambda m: m.update(schema_version=SCHEMA_VERSION + 1),
-         rf"schema 'kemp-shards' version {SCHEMA_VERSION + 1}, this kemp reads 'kemp-shards' version {SCHEMA_VERSION}"),
+         rf"schema version {SCHEMA_VERSION + 1}, this kemp reads version {SCHEMA_VERSION}"),
         (lambda m: m.update(schema="other-shards"), "schema 'other-shards'"),
         (lambda m: m.pop("schema_version"), "version None"),
+        (lambda m: m.update(schema_version=1),
+         rf"schema version 1 \(kemp 0\.1;.*this kemp reads version {SCHEMA_VERSION}: convert it with "
+         r"`kemp-shards upgrade .* --out NEW_FOLDER`"),
     ],
-    ids=["newer-version", "other-schema", "no-version"],
+    ids=["newer-version", "other-schema", "no-version", "version-1"],
 )
 def test_schema_mismatch_is_refused(tmp_path: Path, converted: dict[str, Path], edit, pattern: str) -> None:  # noqa: ANN001
     folder = tmp_path / "copy"
@@ -463,15 +488,15 @@ def test_folder_without_manifest(tmp_path: Path) -> None:
 
 def test_manifest_that_is_not_json(tmp_path: Path) -> None:
     (tmp_path / "manifest.json").write_text("{truncated")
-    with pytest.raises(ShardError, match="not valid JSON"):
+    with pytest.raises(ShardError, match="manifest.json: not a readable manifest"):
         read_manifest(tmp_path)
 
 
 def test_missing_shard_file(tmp_path: Path, converted: dict[str, Path]) -> None:
     folder = tmp_path / "copy"
     shutil.copytree(converted["npz"], folder)
-    (folder / "part-00001-of-00002.npz").unlink()
-    with pytest.raises(ShardError, match="missing: part-00001-of-00002.npz"):
+    (folder / "samples" / "part-00001-of-00002.npz").unlink()
+    with pytest.raises(ShardError, match=r"samples/part-00001-of-00002\.npz: missing \(listed in .*manifest\.json\)"):
         read_all(folder)
 
 
@@ -487,7 +512,7 @@ def test_writer_rejects_unknown_format(tmp_path: Path) -> None:
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_writer_error_leaves_no_file(tmp_path: Path, fmt: str, womd_fixture_files: list[Path]) -> None:
     batch, _ = vectorize_scene(next(read_womd_file(womd_fixture_files[0])).scene, CONFIG)
-    path = tmp_path / shard_name(0, 1, fmt)
+    path = tmp_path / part_name(0, 1, EXTENSION[fmt])
     with pytest.raises(RuntimeError, match="stop"), ShardWriter(path, CONFIG, fmt) as writer:
         writer.write(batch)
         raise RuntimeError("stop")

@@ -10,7 +10,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from kemp_data.shards.tracks import SCHEMA, ScenarioTracks, TracksWriter, read_tracks_file, tracks_name
+from kemp_data.shards.manifest import tracks_file
+from kemp_data.shards.tracks import SCHEMA, ScenarioTracks, TracksWriter, read_tracks_file
 from kemp_data.womd.adapter import read_womd_file
 
 
@@ -32,7 +33,7 @@ def _assert_same(got: list[ScenarioTracks], want: list[ScenarioTracks]) -> None:
 
 @pytest.mark.parametrize("suffix", [".parquet", ".arrow"])
 def test_round_trip_is_exact(tracks: list[ScenarioTracks], tmp_path: Path, suffix: str) -> None:
-    path = tmp_path / f"tracks-00000-of-00001{suffix}"
+    path = tmp_path / f"part-00000-of-00001{suffix}"
     with TracksWriter(path) as w:
         for st in tracks:
             w.write(st)
@@ -45,7 +46,7 @@ def test_round_trip_is_exact(tracks: list[ScenarioTracks], tmp_path: Path, suffi
 
 
 def test_first_layout_still_reads(tracks: list[ScenarioTracks], tmp_path: Path) -> None:
-    new = tmp_path / "tracks-00000-of-00001.parquet"
+    new = tmp_path / "part-00000-of-00001.parquet"
     with TracksWriter(new) as w:
         for st in tracks:
             w.write(st)
@@ -58,7 +59,7 @@ def test_first_layout_still_reads(tracks: list[ScenarioTracks], tmp_path: Path) 
 
 
 def test_a_failed_write_leaves_nothing(tracks: list[ScenarioTracks], tmp_path: Path) -> None:
-    path = tmp_path / "tracks-00000-of-00001.arrow"
+    path = tmp_path / "part-00000-of-00001.arrow"
     with pytest.raises(RuntimeError, match="stop"), TracksWriter(path) as w:
         w.write(tracks[0])
         raise RuntimeError("stop")
@@ -66,9 +67,9 @@ def test_a_failed_write_leaves_nothing(tracks: list[ScenarioTracks], tmp_path: P
 
 
 def test_tracks_file_names_follow_the_shard_format() -> None:
-    assert tracks_name("part-00003-of-00016.parquet") == "tracks-00003-of-00016.parquet"
-    assert tracks_name("part-00003-of-00016.npz") == "tracks-00003-of-00016.parquet"
-    assert tracks_name("part-00003-of-00016.arrow") == "tracks-00003-of-00016.arrow"
+    assert tracks_file(3, 16, "parquet") == "tracks/part-00003-of-00016.parquet"
+    assert tracks_file(3, 16, "npz") == "tracks/part-00003-of-00016.parquet"
+    assert tracks_file(3, 16, "arrow") == "tracks/part-00003-of-00016.arrow"
     assert SCHEMA.field("states_xy").metadata[b"features"] == b"x,y"
 
 
