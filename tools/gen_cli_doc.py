@@ -25,6 +25,12 @@ COMMANDS = [
     ("kemp-train", "kemp_cli.train:main", "train a KEMP model on shards"),
     ("kemp-predict", "kemp_cli.predict:main", "predictions of a checkpoint (or the constant-velocity baseline)"),
     ("kemp-viz", "kemp_cli.viz:main", "pictures of scenarios and predictions"),
+    ("kemp-shards info", "kemp_cli.shards:main info", "describe a shard folder"),
+    ("kemp-shards verify", "kemp_cli.shards:main verify", "check every file of a shard folder against its manifest"),
+    ("kemp-shards merge", "kemp_cli.shards:main merge", "merge shard folders"),
+    ("kemp-shards split", "kemp_cli.shards:main split", "split a shard folder by scenario"),
+    ("kemp-shards filter", "kemp_cli.shards:main filter", "keep the samples that pass filters (ids, type, SQL)"),
+    ("kemp-shards upgrade", "kemp_cli.shards:main upgrade", "rewrite a schema-version-1 folder as version 2"),
 ]
 
 HEADER = """# Command reference
