@@ -18,7 +18,8 @@ from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, shape_of
 __all__ = ["MANIFEST", "ShardError", "iter_batches", "read_all", "read_manifest", "shard_files"]
 
 # What a reader checks of each file before reading it: "crc" its size and CRC-32C against the manifest
-# (the default: one extra pass over the file, ~2-5% of a read, bench/bench_shard_layout.py), "size" only its
+# (the default: one extra pass over the file, 0-4% of a Parquet read and 10-15% of a far cheaper Arrow IPC one,
+# docs/benchmarks.md#shard-schema-version-2), "size" only its
 # size (Parquet page checksums are still verified as pages are read), "none" nothing.
 VERIFY = ("crc", "size", "none")
 
