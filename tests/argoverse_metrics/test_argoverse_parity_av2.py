@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from argoverse_cases import REAL_AV2_ID, noisy_worlds, shared_data_dir, synthetic_av2_scenarios
 from av2_venv_runner import SKIP_REASON, av2_python, run_av2
+from strict import skip_or_fail
 
 from kemp_data.av2 import parse_scenario_parquet
 from kemp_data.av2.synthetic import write_synthetic_split
@@ -38,7 +39,13 @@ from kemp_metrics.argoverse.predictions import (
 from kemp_metrics.argoverse.score import score_argoverse
 from kemp_metrics.errors import PredictionError
 
-pytestmark = [pytest.mark.parity, pytest.mark.skipif(av2_python() is None, reason=SKIP_REASON)]
+pytestmark = pytest.mark.parity
+
+
+@pytest.fixture(autouse=True)
+def _av2_venv() -> None:
+    if av2_python() is None:
+        skip_or_fail(SKIP_REASON)
 
 # kemp scores against ScenarioTracks, which keep float64 positions as av2 does: only the summation order
 # differs. Against float32-rounded ground truth (what a float32 table would give) the means move by < 1e-4.

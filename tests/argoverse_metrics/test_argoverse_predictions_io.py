@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from strict import require_module
 
 from kemp_metrics.argoverse.predictions import (
     predictions_from_arrays,
@@ -94,7 +95,7 @@ def test_challenge_submission_round_trip_and_order(tmp_path: Path) -> None:
 def test_av1_h5_layout(tmp_path: Path) -> None:
     """argoverse-api generate_forecasting_h5 (spec §2.5): [seq_id, x, y, prob] rows, trajectory-major, x and y
     through float32, probability repeated on the 30 rows, gzip 9, one dataset."""
-    h5py = pytest.importorskip("h5py", reason="h5py (optional 'h5' extra) is not installed")
+    h5py = require_module("h5py", "h5py (optional 'h5' extra) is not installed")
     rng = np.random.default_rng(4)
     preds = _av1_preds(rng, n_seq=3, m=2)
     path = write_av1_h5(tmp_path / "sub.h5", preds)
@@ -116,7 +117,7 @@ def test_av1_h5_layout(tmp_path: Path) -> None:
 
 
 def test_av1_h5_refuses_what_it_cannot_hold(tmp_path: Path) -> None:
-    pytest.importorskip("h5py", reason="h5py (optional 'h5' extra) is not installed")
+    require_module("h5py", "h5py (optional 'h5' extra) is not installed")
     rng = np.random.default_rng(5)
     traj = rng.normal(0, 1, (2, 1, 30, 2))
     two = predictions_from_arrays("av1", ["7", "7"], [AGENT, "00000000-0000-0000-0000-000000000001"], traj)

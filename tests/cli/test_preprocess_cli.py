@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner, Result
+from strict import skip_or_fail
 
 from kemp_cli.preprocess import main
 from kemp_data.io.tfrecord import encode_record, read_tfrecord, write_tfrecord
@@ -251,7 +252,7 @@ def test_usage_error_is_exit_code_2(tmp_path: Path, womd_fixture_files: list[Pat
 def _script() -> Path:
     script = Path(sys.executable).parent / "kemp-preprocess"
     if not script.exists():
-        pytest.skip(f"kemp-preprocess is not installed beside {sys.executable} (pip install -e .)")
+        skip_or_fail(f"kemp-preprocess is not installed beside {sys.executable} (pip install -e .)")
     return script
 
 

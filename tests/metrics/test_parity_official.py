@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 from official_runner import official_python, run_official
+from strict import skip_or_fail
 from womd_cases import (
     A2,
     CONFIG_T,
@@ -29,14 +30,14 @@ from womd_cases import (
 
 from kemp_metrics.womd import MotionMetricsConfig, compute_motion_metrics
 
-pytestmark = [
-    pytest.mark.parity,
-    pytest.mark.skipif(
-        official_python() is None,
-        reason="official WOMD venv not found: run tools/official_womd/build_venv.sh "
-        "or set KEMP_WOMD_OFFICIAL_VENV",
-    ),
-]
+pytestmark = pytest.mark.parity
+
+
+@pytest.fixture(autouse=True)
+def _official_venv() -> None:
+    if official_python() is None:
+        skip_or_fail("official WOMD venv not found: run tools/official_womd/build_venv.sh or set "
+                     "KEMP_WOMD_OFFICIAL_VENV")
 
 TOLERANCE = {
     "min_ade": 1e-4,

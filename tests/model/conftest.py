@@ -1,7 +1,7 @@
 """Fixtures of the model tests: the bundled WOMD fixtures as a shard folder, tiny configs, a batch.
 
-torch is imported lazily: every test module starts with ``pytest.importorskip("torch")``, so without the
-optional `model` extra these tests are skipped with that reason.
+torch is imported lazily: every test module starts with ``require_module("torch")`` (tests/strict.py), so
+without the optional `model` extra these tests are skipped with that reason, and fail in CI.
 """
 
 from __future__ import annotations

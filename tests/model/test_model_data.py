@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from model_cases import TORCH_MISSING  # no torch needed
+from strict import require_module
 
-torch = pytest.importorskip("torch", reason=TORCH_MISSING)
+torch = require_module("torch", TORCH_MISSING)
 
 from model_cases import argoverse_shards  # noqa: E402
 

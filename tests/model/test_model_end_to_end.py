@@ -8,13 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from model_cases import TORCH_MISSING  # no torch needed
+from strict import require_module
 
-torch = pytest.importorskip("torch", reason=TORCH_MISSING)
+torch = require_module("torch", TORCH_MISSING)
 
 import pyarrow.parquet as pq  # noqa: E402
 from click.testing import CliRunner, Result  # noqa: E402
 from model_cases import argoverse_shards, train_tiny  # noqa: E402
 
+import kemp_metrics.argoverse.predictions as argoverse  # noqa: E402
+import kemp_metrics.predictions as predictions_reader  # noqa: E402
+import kemp_metrics.score as score  # noqa: E402
 from kemp_cli.predict import main as predict_main  # noqa: E402
 from kemp_cli.train import main as train_main  # noqa: E402
 from kemp_data.shards.reader import read_all  # noqa: E402
@@ -23,9 +27,6 @@ from kemp_data.vectorize.sample import to_world_frame  # noqa: E402
 from kemp_model.checkpoint import load_model  # noqa: E402
 from kemp_model.predict import WOMD_2HZ, predict, predict_constant_velocity  # noqa: E402
 from kemp_model.train import evaluate  # noqa: E402
-
-predictions_reader = pytest.importorskip("kemp_metrics.predictions", reason="kemp_metrics.predictions (kemp-score's "
-                                         "reader) is not in this checkout")
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,6 @@ def test_predictions_are_read_by_kemp_score_and_beat_the_baseline(tmp_path: Path
     assert (np.diff(preds.scores, axis=1) <= 0).all()  # modes in order of probability
     np.testing.assert_allclose(preds.scores.sum(1), 1.0, rtol=1e-5)
 
-    score = pytest.importorskip("kemp_metrics.score", reason="kemp_metrics.score is not in this checkout")
     ours = score.score_womd(tmp_path / "model.parquet", [womd_shards]).metrics.summary
     base = score.score_womd(tmp_path / "cv.parquet", [womd_shards]).metrics.summary
     assert ours["min_ade"] < base["min_ade"] and ours["min_fde"] < base["min_fde"], (ours, base)
@@ -127,8 +127,6 @@ def test_argoverse_train_and_predict(tmp_path: Path, dataset: str, future: int) 
     assert table["track_id"].to_pylist() == [n for n in expected for _ in range(3)]
     cv = predict_constant_velocity([shards], tmp_path / "cv.parquet")
     assert (cv.points, cv.modes) == (future, 1)
-    argoverse = pytest.importorskip("kemp_metrics.argoverse.predictions",
-                                    reason="kemp_metrics.argoverse (the Argoverse scorer) is not in this checkout")
     for name in ("p.parquet", "cv.parquet"):
         preds = argoverse.read_argoverse_predictions(tmp_path / name, dataset)
         assert preds.num_agents == 3

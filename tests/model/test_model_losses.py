@@ -6,8 +6,9 @@ import math
 
 import pytest
 from model_cases import TORCH_MISSING  # no torch needed
+from strict import require_module
 
-torch = pytest.importorskip("torch", reason=TORCH_MISSING)
+torch = require_module("torch", TORCH_MISSING)
 
 from kemp_model.losses import (  # noqa: E402
     closest_mode,

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 from model_cases import TORCH_MISSING  # no torch needed
+from strict import require_module
 
-torch = pytest.importorskip("torch", reason=TORCH_MISSING)
+torch = require_module("torch", TORCH_MISSING)
 
 from kemp_model.nms import greedy_nms, pool_candidates, trajectory_distance  # noqa: E402
 

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 from model_cases import TORCH_MISSING  # no torch needed
+from strict import require_module
 
-torch = pytest.importorskip("torch", reason=TORCH_MISSING)
+torch = require_module("torch", TORCH_MISSING)
 
 from model_cases import argoverse_shards, tiny_model_config, train_tiny  # noqa: E402
 
@@ -96,7 +97,7 @@ def test_run_directory_logs_and_validation(tmp_path: Path, womd_shards: Path) ->
     val = [e for e in events if e["event"] == "val"][-1]
     assert val["samples"] == 12 and val["min_ade"] > 0 and 0 <= val["miss_rate"] <= 1
     assert result.last_val["min_ade"] == val["min_ade"]
-    pytest.importorskip("kemp_metrics.score", reason="kemp-score (kemp_metrics.score) is not in this checkout")
+    import kemp_metrics.score  # noqa: F401 - kemp's own module: a broken import fails
     assert 0 <= val["womd_map"] <= 1 and val["womd_min_ade"] > 0
 
 

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from strict import skip_or_fail
 
 from kemp_data.pipeline import ConversionError
 from kemp_data.shards.manifest import crc32c_file
@@ -73,7 +74,7 @@ def tiny_disk(tmp_path: Path) -> Iterator[Path]:
     mnt.mkdir()
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True,
                       check=False).returncode != 0:
-        pytest.skip("cannot mount a small tmpfs here (needs root); the file-size-limit test covers the write path")
+        skip_or_fail("cannot mount a small tmpfs here (needs root); the file-size-limit test covers the write path")
     try:
         yield mnt
     finally:
@@ -106,7 +107,7 @@ def test_read_only_output(tmp_path: Path) -> None:
     if os.geteuid() == 0:  # root ignores permission bits: a read-only mount instead
         if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)], capture_output=True,
                           check=False).returncode != 0:
-            pytest.skip("running as root without mount permission: cannot make an unwritable folder")
+            skip_or_fail("running as root without mount permission: cannot make an unwritable folder")
     else:
         ro.chmod(0o555)
     try:

@@ -7,13 +7,14 @@ import json
 from pathlib import Path
 
 import pytest
+from strict import require_module
 
 from kemp_data.pipeline import ConversionError
 from kemp_data.womd import convert_womd
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "womd"
 
-fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed")
+fsspec = require_module("fsspec")
 
 
 @pytest.fixture(scope="module")

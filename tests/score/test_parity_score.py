@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from score_cases import REPO_ROOT, make_predictions, real_scenario_path, write_predictions
+from strict import skip_or_fail
 
 from kemp_metrics.ground_truth import load_scenario_tracks
 from kemp_metrics.predictions import match_scenario, read_predictions, to_metric_inputs
@@ -33,11 +34,14 @@ def official_python() -> Path | None:
     return python if python.exists() else None
 
 
-pytestmark = [
-    pytest.mark.parity,
-    pytest.mark.skipif(official_python() is None, reason="official WOMD venv not found: run "
-                       "tools/official_womd/build_venv.sh or set KEMP_WOMD_OFFICIAL_VENV"),
-]
+pytestmark = pytest.mark.parity
+
+
+@pytest.fixture(autouse=True)
+def _official_venv() -> None:
+    if official_python() is None:
+        skip_or_fail("official WOMD venv not found: run tools/official_womd/build_venv.sh or set "
+                     "KEMP_WOMD_OFFICIAL_VENV")
 
 TOLERANCE = {"min_ade": 1e-4, "min_fde": 1e-4, "miss_rate": 1e-5, "overlap_rate": 1e-5,
              "mean_average_precision": 1e-5}

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from strict import require_module
 
-pytest.importorskip("matplotlib")
+require_module("matplotlib")
 
 from viz_helpers import (  # noqa: E402
     blue_strength,
