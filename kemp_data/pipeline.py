@@ -450,6 +450,21 @@ class _ProcessExecutor:
         self._queue.join_thread()
 
 
+def _unreachable(address: str, timeout: float = 5.0) -> str | None:
+    """Why nothing answers at a Ray address of the form [ray://]HOST:PORT (a TCP connect within `timeout`
+    seconds), or None if something does or the address is another form (`auto`: Ray resolves it)."""
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout).close()
+    except OSError as exc:
+        return exc.strerror or str(exc) or type(exc).__name__
+    return None
+
+
 class _RayExecutor:
     """The same tasks as Ray remote functions, on a local Ray instance or the cluster at `address`."""
 
@@ -466,12 +481,21 @@ class _RayExecutor:
             if address:
                 kwargs["address"] = address
             else:
+                # A local instance of our own, always: without an address, ray.init() would join the cluster
+                # named in Ray's temp folder (ray_current_cluster) or RAY_ADDRESS, even one long gone.
+                kwargs["address"] = "local"
                 kwargs["num_cpus"] = workers
+            if address:
+                unreachable = _unreachable(address)
+                if unreachable:  # ray.init would retry for many minutes
+                    raise ConversionError(f"cannot reach the Ray cluster at {address}: {unreachable}")
             try:
                 ray.init(**kwargs)
             except Exception as exc:  # noqa: BLE001 - Ray raises many kinds; the user needs the message
-                raise ConversionError(f"cannot start or reach Ray{f' at {address}' if address else ''}: "
-                                      f"{str(exc).splitlines()[0]}") from None
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                if address:
+                    raise ConversionError(f"cannot reach the Ray cluster at {address}: {first}") from None
+                raise ConversionError(f"cannot start a local Ray instance: {first}") from None
         self._remote = {write_shard: ray.remote(write_shard)}
         self._job = ray.put(job)
 

@@ -4,11 +4,16 @@ into shards of record spans hold the same samples as whole-file shards."""
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from folders import same_folder
+from strict import require_module
 
 from kemp_data.io.crc import combine_hex, crc32c_combine
 from kemp_data.io.tfrecord import encode_record, index_tfrecord, split_spans
@@ -168,7 +173,7 @@ def test_invalid_worker_options(womd_inputs: Path, tmp_path: Path) -> None:
 
 
 def test_ray_executor_on_a_local_instance(womd_inputs: Path, serial_cut: Path, tmp_path: Path) -> None:
-    pytest.importorskip("ray", reason="Ray is not installed (pip install 'kemp[ray]'); the CI installs it")
+    require_module("ray", "Ray is not installed (pip install 'kemp[ray]'); the CI installs it")
     summary = convert_womd([womd_inputs], tmp_path / "out", skip_corrupt=True, workers=2, executor="ray",
                            records_per_shard=2)
     same_folder(serial_cut, tmp_path / "out")
@@ -186,3 +191,38 @@ def test_summary_names_how_the_work_ran() -> None:
     assert "on 2 worker(s) on Ray" in ConversionSummary("o", "womd", "parquet", workers=2, executor="ray").describe()
     assert "on the Ray cluster at auto" in ConversionSummary("o", "womd", "parquet", executor="ray",
                                                              address="auto").describe()
+
+
+def _short_tmp() -> Path:
+    """A short temporary folder (Ray's socket paths must stay under the 107 bytes of a Unix socket name)."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix="kr", dir="/tmp"))
+
+
+def test_ray_without_address_ignores_a_stale_cluster_file(womd_inputs: Path, serial_cut: Path, tmp_path: Path) -> None:
+    """An earlier `ray start` whose processes are gone leaves ray_current_cluster behind: without --address kemp
+    starts its own local instance and converts, as the README's test command must on such a machine."""
+    require_module("ray", "Ray is not installed (pip install 'kemp[ray]'); the CI installs it")
+    ray_tmp = _short_tmp()
+    try:
+        (ray_tmp / "ray").mkdir()
+        (ray_tmp / "ray" / "ray_current_cluster").write_text("127.0.0.1:1\n")  # nothing listens there
+        env = {**os.environ, "RAY_TMPDIR": str(ray_tmp)}
+        out = tmp_path / "out"
+        proc = subprocess.run([str(Path(sys.executable).parent / "kemp-preprocess"), "womd", str(womd_inputs),
+                               "--out", str(out), "--skip-corrupt", "-j", "2", "--executor", "ray",
+                               "--records-per-shard", "2", "-q"], env=env, capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        same_folder(serial_cut, out)
+        # with --address the named cluster is joined, and one that is not there is one line naming it
+        proc = subprocess.run([str(Path(sys.executable).parent / "kemp-preprocess"), "womd", str(womd_inputs),
+                               "--out", str(tmp_path / "x"), "--skip-corrupt", "--executor", "ray", "--address",
+                               "127.0.0.1:1", "-q"], env=env, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 1, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert lines[-1].startswith("error: cannot reach the Ray cluster at 127.0.0.1:1: "), proc.stderr
+        assert not (tmp_path / "x").exists()
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
