@@ -554,18 +554,31 @@ def _locked(out: Path) -> Iterator[None]:
     except ImportError:  # pragma: no cover - Windows
         yield
         return
+    # The holder deletes the lock file when it is done, so a run that opened the file just before may then lock
+    # a deleted file while a third run creates and locks a new one. So a lock counts only if, once taken, the
+    # path still names the file locked; otherwise the lock of a deleted file is dropped and taken again.
     lock_path = out / LOCK
-    with open(lock_path, "a+") as f:
+    while True:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            os.close(fd)
             raise ConversionError(f"{out}: another conversion is writing to this folder right now") from None
         try:
-            yield
-        finally:
-            with contextlib.suppress(OSError):
-                lock_path.unlink()
-            fcntl.flock(f, fcntl.LOCK_UN)
+            now = os.stat(lock_path)
+            held = os.fstat(fd)
+            if (now.st_ino, now.st_dev) == (held.st_ino, held.st_dev):
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)  # the file was deleted (or replaced) by the run that held it: take the lock anew
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            lock_path.unlink()  # while still holding it
+        os.close(fd)
 
 
 def _check_out(out: Path, overwrite: bool, resume: bool, fp: str) -> tuple[Path | None, bool]:

@@ -206,3 +206,50 @@ def test_grouped_argoverse_conversion_resumes(tmp_path: Path) -> None:
     summary = convert_av2([tmp_path / "val"], out, per_shard=2, resume=True)
     assert summary.resumed_shards == 2 and len(summary.sources) == 4
     same_folder(tmp_path / "ref", out)
+
+
+_RACER = r"""
+import os, sys, time
+from pathlib import Path
+from kemp_data.pipeline import ConversionError, _locked
+out, rounds = Path(sys.argv[1]), int(sys.argv[2])
+(out.parent / f"ready-{os.getpid()}").touch()
+while not (out.parent / "go").exists():  # start together
+    time.sleep(0.001)
+held = overlaps = 0
+deadline = time.monotonic() + 60
+while held < rounds and time.monotonic() < deadline:
+    try:
+        with _locked(out):
+            held += 1
+            try:  # only the holder may own the token: creating it fails if another holder has it
+                fd = os.open(out / "token", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                overlaps += 1
+                continue
+            time.sleep(0.0005)
+            os.close(fd)
+            os.unlink(out / "token")
+    except ConversionError:
+        time.sleep(0.0001)
+print(held, overlaps)
+"""
+
+
+def test_the_lock_holds_against_racing_processes(tmp_path: Path) -> None:
+    """4 processes, all at once, each take and release the folder's lock until they have held it 100 times: never
+    two at once
+    (the lock file is deleted on release: without checking, once locked, that the path still names the file
+    locked, two holders appeared hundreds of times)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    procs = [subprocess.Popen([sys.executable, "-c", _RACER, str(out), "100"], stdout=subprocess.PIPE, text=True)
+             for _ in range(4)]
+    deadline = time.monotonic() + 120
+    while len(list(tmp_path.glob("ready-*"))) < len(procs) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    (tmp_path / "go").touch()
+    results = [tuple(map(int, p.communicate(timeout=300)[0].split())) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert sum(h for h, _ in results) >= 200 and sum(h > 0 for h, _ in results) >= 3, results  # they took turns
+    assert sum(o for _, o in results) == 0, results
