@@ -1,5 +1,6 @@
 """`kemp-demo`: the bundled fixtures end to end: preprocess → train a tiny KEMP (~1 min, CPU) → predict →
-score beside the constant-velocity baseline → pictures (kemp_viz.demo, docs/viz.md)."""
+score beside the constant-velocity baseline → pictures (kemp_viz.demo, docs/viz.md). A fixed number of
+training steps: the same output on every machine."""
 
 from __future__ import annotations
 
@@ -8,23 +9,25 @@ from pathlib import Path
 import click
 
 from kemp_cli._common import fail_on_error
+from kemp_viz.demo import DEMO_STEPS
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="kemp")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("out/demo"), show_default=True,
               help="Output folder (new, empty, or an earlier kemp-demo output, which is replaced).")
-@click.option("--seconds", type=float, default=60.0, show_default=True, help="Training time, seconds.")
+@click.option("--steps", type=click.IntRange(min=1), default=DEMO_STEPS, show_default=True,
+              help="Training steps (about a minute on one core; the output does not depend on the machine).")
 @click.option("--threads", type=int, default=1, show_default=True,
               help="torch threads (1 is fastest on a shared 2-core machine).")
 @click.option("--quiet", "-q", is_flag=True, help="Print only where everything was written.")
-def main(out_dir: Path, seconds: float, threads: int, quiet: bool) -> None:
+def main(out_dir: Path, steps: int, threads: int, quiet: bool) -> None:
     """Run kemp end to end on the bundled WOMD fixtures; no downloads, no arguments needed.
 
     \b
     Example:
       kemp-demo                       # ~1.5 minutes; writes out/demo/
-      kemp-demo --seconds 10 --out /tmp/demo -q
+      kemp-demo --steps 200 --out /tmp/demo -q
     """
     with fail_on_error():
         for extra, module in (("model", "torch"), ("viz", "matplotlib")):
@@ -37,7 +40,7 @@ def main(out_dir: Path, seconds: float, threads: int, quiet: bool) -> None:
             raise ValueError(f"--threads must be >= 1, got {threads}")
         from kemp_viz.demo import run_demo
 
-        result = run_demo(out_dir, seconds=seconds, threads=threads, echo=None if quiet else click.echo)
+        result = run_demo(out_dir, steps=steps, threads=threads, echo=None if quiet else click.echo)
     click.echo(f"wrote {result.out_dir}/ in {result.total_seconds:.0f} s ({result.train_steps} training steps in "
                f"{result.train_seconds:.0f} s): shards {result.shards}, run {result.run_dir}, predictions "
                f"{result.predictions} and {result.baseline_predictions}, metrics {result.tables}, "

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from kemp_viz import VizError
 
-__all__ = ["DEMO_MARKER", "DemoResult", "compare_table", "run_demo", "train_for"]
+__all__ = ["DEMO_MARKER", "DEMO_STEPS", "DemoResult", "compare_table", "run_demo", "train_steps"]
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "womd"
 DEMO_MARKER = "demo.json"
@@ -68,32 +68,25 @@ class DemoResult:
         return asdict(self)
 
 
-def train_for(shards: Sequence[str | os.PathLike[str]], run_dir: str | os.PathLike[str], seconds: float, *,
-              model: dict | None = None, training: dict | None = None, first_steps: int = 20,
-              echo: Callable[[str], None] | None = None) -> tuple[str, int, float]:
-    """Train for about `seconds` of wall time: a first short run measures the step rate, then the run is
-    resumed (bit-identical to one uninterrupted run of the same length) up to the steps that fill the time.
+# Training steps of the demo: a fixed number, so that its model, numbers and pictures are the same on every
+# machine (about a minute on one shared 2-core Xeon core; docs/viz.md#kemp-demo).
+DEMO_STEPS = 1000
+
+
+def train_steps(shards: Sequence[str | os.PathLike[str]], run_dir: str | os.PathLike[str], steps: int, *,
+                model: dict | None = None, training: dict | None = None,
+                echo: Callable[[str], None] | None = None) -> tuple[str, int, float]:
+    """Train the demo model for exactly `steps` steps (deterministic: seeded, one data order).
     → (checkpoint, steps, seconds spent)."""
     from kemp_model.config import TrainConfig
     from kemp_model.train import model_config_for_shards, train
 
+    if steps < 1:
+        raise VizError(f"steps must be >= 1, got {steps}")
     cfg = model_config_for_shards(list(shards), **{**DEMO_MODEL, **(model or {})})
-    base = {**DEMO_TRAINING, **(training or {})}
     start = time.perf_counter()
-    steps = max(1, first_steps)
-    result = train(list(shards), run_dir, cfg, TrainConfig.from_dict({**base, "max_steps": steps}), echo=echo)
-    for _ in range(5):  # each resume aims at part of the time left, re-measuring the step rate (shared CPUs)
-        elapsed = time.perf_counter() - start
-        left = seconds - elapsed
-        if left < 0.05 * seconds or left < 1.0:
-            break
-        aim = left if left < 10 else 0.6 * left
-        more = int(aim * result.step / elapsed * 0.97)  # 3 % under: the checkpoint at the end takes time too
-        if more < 1:
-            break
-        steps = result.step + more
-        result = train(list(shards), run_dir, cfg, TrainConfig.from_dict({**base, "max_steps": steps}),
-                       resume=True, echo=echo)
+    result = train(list(shards), run_dir, cfg,
+                   TrainConfig.from_dict({**DEMO_TRAINING, **(training or {}), "max_steps": steps}), echo=echo)
     return result.checkpoint, result.step, time.perf_counter() - start
 
 
@@ -118,7 +111,7 @@ def _prepare(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
-def run_demo(out_dir: str | os.PathLike[str] = "out/demo", *, seconds: float = 60.0,
+def run_demo(out_dir: str | os.PathLike[str] = "out/demo", *, steps: int = DEMO_STEPS,
              inputs: Sequence[str | os.PathLike[str]] = (FIXTURES,), echo: Callable[[str], None] | None = print,
              threads: int = 1) -> DemoResult:
     """Run the demo into `out_dir` (new, empty, or an earlier demo's output, which is replaced); see the
@@ -135,8 +128,8 @@ def run_demo(out_dir: str | os.PathLike[str] = "out/demo", *, seconds: float = 6
     from kemp_viz.render import RenderOptions, render_grid, render_scenario, save_figure
 
     say = echo or (lambda _line: None)
-    if not seconds > 0:
-        raise VizError(f"seconds must be > 0, got {seconds}")
+    if steps < 1:
+        raise VizError(f"steps must be >= 1, got {steps}")
     t0 = time.perf_counter()
     out = Path(out_dir)
     _prepare(out)
@@ -147,9 +140,9 @@ def run_demo(out_dir: str | os.PathLike[str] = "out/demo", *, seconds: float = 6
         conv = convert_womd(list(inputs), shards)
         say(f"[1/5] preprocessed {', '.join(map(str, inputs))} → {shards} ({conv.scenarios} scenarios, "
             f"{conv.samples} samples)")
-        say(f"[2/5] training a tiny {DEMO_MODEL['variant']} (k = {DEMO_MODEL['num_keyframes']}) for ~{seconds:g} s "
+        say(f"[2/5] training a tiny {DEMO_MODEL['variant']} (k = {DEMO_MODEL['num_keyframes']}) for {steps} steps "
             f"on the CPU ({threads} thread{'s' if threads != 1 else ''})")
-        checkpoint, steps, train_s = train_for([shards], out / "run", seconds, echo=None)
+        checkpoint, steps, train_s = train_steps([shards], out / "run", steps, echo=None)
         say(f"      {steps} steps in {train_s:.1f} s → {checkpoint}")
         kemp_p, cv_p = out / "kemp.parquet", out / "cv.parquet"
         summary = predict([checkpoint], [shards], kemp_p, womd_points=80, device="cpu")

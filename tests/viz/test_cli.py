@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from strict import require_module
 
-pytest.importorskip("matplotlib")
+require_module("matplotlib")
 
 from viz_helpers import fake_predictions, fraction_with_color, read_png  # noqa: E402
 
@@ -83,18 +84,20 @@ def test_errors_are_one_line(tmp_path: Path, case: str) -> None:
 
 
 def test_demo_end_to_end(tmp_path: Path) -> None:
-    """kemp-demo with a 3-second training budget: every output exists, the tables parse and the KEMP
-    predictions' pictures show blue trajectories, yellow keyframes and the magenta ground truth."""
-    pytest.importorskip("torch")
+    """kemp-demo with 120 training steps: every output exists, the tables parse and the KEMP predictions'
+    pictures show blue trajectories, yellow keyframes and the magenta ground truth; a second run gives the same
+    numbers and pictures (a step budget, not a time budget: nothing depends on the machine's speed)."""
+    require_module("torch")
     from kemp_cli.demo import main as demo
     from kemp_model.predict import KEYFRAME_STEPS_KEY
 
     out = tmp_path / "demo"
-    r = CliRunner().invoke(demo, ["--out", str(out), "--seconds", "3"])
+    r = CliRunner().invoke(demo, ["--out", str(out), "--steps", "120"])
     assert r.exit_code == 0, r.output
     assert "[4/5] scored" in r.stdout and r.stdout.rstrip().splitlines()[-1].startswith(f"wrote {out}/")
     info = json.loads((out / "demo.json").read_text())
-    assert info["train_steps"] >= 20 and 1.5 < info["train_seconds"] < 15
+    assert info["train_steps"] == 120 and info["train_seconds"] > 0
+    assert "training a tiny KEMP-I-LSTM (k = 4) for 120 steps" in r.stdout
     for key in ("shards", "checkpoint", "predictions", "baseline_predictions", "metrics_json", "tables"):
         assert Path(info[key]).exists(), key
     # the tables: KEMP's and the baseline's summary rows, the same numbers as the JSON reports
@@ -118,11 +121,17 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
         img = read_png(p)
         for color, tol in ((style.PREDICTION, 40), (style.KEYFRAME, 40), (style.GROUND_TRUTH, 40)):
             assert colour_pixels(img, color, tol) > 5, (p.name, color)
-    # a second run replaces the first; a foreign folder is refused
+    # the same numbers and pictures on a second run (and so on any machine, at any load)
+    again = tmp_path / "again"
+    assert CliRunner().invoke(demo, ["--out", str(again), "--steps", "120", "-q"]).exit_code == 0
+    for name in ("kemp-metrics.json", "cv-metrics.json"):
+        assert json.loads((again / name).read_text()) == json.loads((out / name).read_text()), name
+    np.testing.assert_array_equal(read_png(again / "grid.png"), read_png(out / "grid.png"))
+    # a foreign folder is refused
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "keep.txt").write_text("mine")
-    r = CliRunner().invoke(demo, ["--out", str(foreign), "--seconds", "1", "-q"])
+    r = CliRunner().invoke(demo, ["--out", str(foreign), "--steps", "1", "-q"])
     assert r.exit_code == 1 and "is not a kemp-demo output" in r.stderr and (foreign / "keep.txt").exists()
 
 
