@@ -722,6 +722,10 @@ def convert(
         raise ConversionError(str(exc)) from None
     if executor not in EXECUTORS:
         raise ConversionError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
+    for option, value in (("max-neighbors", config.max_neighbors), ("max-polylines", config.max_polylines),
+                          ("max-signals", config.max_signals)):
+        if value < 1:  # a 0-size array column: Arrow's fixed-size lists cannot hold one
+            raise ConversionError(f"--{option} must be >= 1, not {value}")
     if workers < 1:
         raise ConversionError(f"workers must be >= 1, not {workers}")
     if records_per_shard is not None and records_per_shard < 0:

@@ -286,3 +286,24 @@ def test_compression_option(tmp_path: Path, womd_fixture_files: list[Path]) -> N
     line = assert_one_error_line(refused, "npz")
     assert "compression 'lz4' is not available for npz shards (choose from deflate, none)" in line
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("option", ["--max-neighbors", "--max-polylines", "--max-signals"])
+@pytest.mark.parametrize("fmt", ["parquet", "arrow"])
+def test_zero_size_options_are_refused(option: str, fmt: str, tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    """They used to die of SIGFPE (exit 136, no message) and leave the folder unresumable: now a usage error,
+    nothing written; the library refuses them too (its callers have no click)."""
+    out = tmp_path / "o"
+    bin_dir = Path(sys.executable).parent
+    r = subprocess.run([str(bin_dir / "kemp-preprocess"), "womd", str(womd_fixture_files[0]), "--out", str(out),
+                        "--format", fmt, option, "0", "-q"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and f"Invalid value for '{option}'" in r.stderr and not out.exists(), r.stderr
+    from kemp_data.pipeline import ConversionError
+    from kemp_data.vectorize.config import VectorizeConfig
+    from kemp_data.womd import convert_womd
+
+    name = option[2:].replace("-", "_")
+    config = VectorizeConfig.for_dataset("womd", **{name: 0})
+    with pytest.raises(ConversionError, match=f"{option} must be >= 1, not 0"):
+        convert_womd([womd_fixture_files[0]], out, config, fmt=fmt)
+    assert not out.exists()
