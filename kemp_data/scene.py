@@ -138,6 +138,37 @@ _EXPONENT_BITS = {np.dtype(np.float64): (np.uint64, np.uint64(0x7FF0000000000000
                   np.dtype(np.float32): (np.uint32, np.uint32(0x7F800000))}
 
 
+@njit
+def _count_beyond(bits, abs_mask, limit):
+    """How many of the floats whose bit patterns are `bits` (1-D uint) have a magnitude above the float whose
+    bits are `limit` (NaN included): the sign bit masked off, IEEE floats order as their bit patterns."""
+    n = 0
+    for i in range(bits.shape[0]):
+        n += (bits[i] & abs_mask) > limit
+    return n
+
+
+# The largest float32, as float64 bits: float64 values beyond it (finite or not) would be inf once stored in the
+# shards' float32 columns.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+_F64_ABS = np.uint64(0x7FFFFFFFFFFFFFFF)
+_F32_MAX_BITS = np.array([FLOAT32_MAX]).view(np.uint64)[0]
+
+
+def _all_storable(a: np.ndarray) -> bool:
+    """Every value of a float64 array finite and within float32's range (what a float32 column can hold)."""
+    if a.size == 0:
+        return True
+    return int(_count_beyond(np.ascontiguousarray(a).reshape(-1).view(np.uint64), _F64_ABS, _F32_MAX_BITS)) == 0
+
+
+def _unstorable(value: float) -> str:
+    """'a non-finite' or 'an out-of-range (...)': what is wrong with a value that a float32 column cannot hold."""
+    if not np.isfinite(value):
+        return "a non-finite"
+    return f"an out-of-range ({value:g}: beyond float32's ±{FLOAT32_MAX:.4g}, the shards' type)"
+
+
 def _all_finite(a: np.ndarray) -> bool:
     """np.isfinite(a).all() for a float array, without the temporary mask (a scene has ~100,000 values)."""
     if a.size == 0:
@@ -263,13 +294,16 @@ class Tracks:
         _check(_within(self.object_type, 0, 4), where, "unknown object type code")
         for name, arr in (("position", self.position), ("size", self.size), ("heading", self.heading),
                           ("velocity", self.velocity)):
-            if _all_finite(arr):  # the common case, checked without masking
+            # float64 positions must also fit the float32 columns of the samples (1e39 is finite, inf there)
+            if _all_storable(arr) if arr.dtype == np.float64 else _all_finite(arr):  # the common case, no mask
                 continue
-            finite = np.isfinite(arr)
-            bad = ~(finite.all(axis=-1) if arr.ndim == 3 else finite) & self.valid
+            ok = np.abs(arr) <= FLOAT32_MAX  # False for NaN, inf and what float32 cannot hold
+            bad = ~(ok.all(axis=-1) if arr.ndim == 3 else ok) & self.valid
             if bad.any():
                 ti, si = np.argwhere(bad)[0]
-                raise SceneError(f"{where}: track id {self.ids[ti]} has a non-finite {name} at valid step {si}")
+                value = arr[ti, si][np.argmin(ok[ti, si])] if arr.ndim == 3 else arr[ti, si]
+                raise SceneError(f"{where}: track id {self.ids[ti]} has {_unstorable(float(value))} {name} at "
+                                 f"valid step {si}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -331,9 +365,11 @@ class MapFeatures:
         _check(_non_decreasing(self.point_offsets), where, "map point offsets not monotone")
         _check(_within(self.kind, _MAP_KIND_MIN, _MAP_KIND_MAX), where, "unknown map kind code")
         _check(_within(self.polyline_type, 0, _POLYLINE_TYPE_MAX), where, "unknown map polyline type code")
-        if not _all_finite(self.points):
-            i = int(np.searchsorted(self.point_offsets, np.argwhere(~np.isfinite(self.points))[0, 0], "right") - 1)
-            raise SceneError(f"{where}: map feature id {self.ids[i]} has a non-finite point")
+        if not _all_storable(self.points):  # finite, and within the range of the samples' float32 map columns
+            j, k = np.argwhere(~(np.abs(self.points) <= FLOAT32_MAX))[0]
+            i = int(np.searchsorted(self.point_offsets, j, "right") - 1)
+            raise SceneError(f"{where}: map feature id {self.ids[i]} has {_unstorable(float(self.points[j, k]))} "
+                             "point")
         for name in ("entry_lanes", "exit_lanes", "controlled_lanes"):
             getattr(self, name).validate(f"{where} ({name})", f)
         _check_array(where, "lane_flags", self.lane_flags, np.uint8, (f,))
@@ -360,10 +396,10 @@ class TrafficSignals:
         _check_array(where, "signal stop_point", self.stop_point, np.float64, (s, 3))
         _check(_within(self.step, 0, num_steps - 1), where, "signal step out of range")
         _check(_within(self.state, 0, 8), where, "unknown signal state code")
-        if not _all_finite(self.stop_point):  # stop points go into the samples
-            i = int(np.argwhere(~np.isfinite(self.stop_point))[0, 0])
-            raise SceneError(f"{where}: signal of lane id {self.lane_id[i]} at step {self.step[i]} has a non-finite "
-                             f"stop point")
+        if not _all_storable(self.stop_point):  # stop points go into the samples (float32)
+            i, k = np.argwhere(~(np.abs(self.stop_point) <= FLOAT32_MAX))[0]
+            raise SceneError(f"{where}: signal of lane id {self.lane_id[i]} at step {self.step[i]} has "
+                             f"{_unstorable(float(self.stop_point[i, k]))} stop point")
 
 
 @dataclass(frozen=True, eq=False)

@@ -9,7 +9,7 @@ import protowire as w
 import pytest
 
 from kemp_data.io.tfrecord import ReadStats, TFRecordError, encode_record, read_tfrecord, write_tfrecord
-from kemp_data.scene import SceneError
+from kemp_data.scene import FLOAT32_MAX, SceneError
 from kemp_data.womd.adapter import WomdFormatError, decode_scenario, looks_like_tf_example, read_womd_file
 
 DECODERS = ["numba", "protobuf"]
@@ -108,8 +108,12 @@ def test_tracks_with_different_state_counts(tmp_path: Path, decoder: str) -> Non
         (w.object_state(float("nan"), 1.0), "track id 7 has a non-finite position at valid step 1"),
         (w.object_state(1.0, float("inf")), "track id 7 has a non-finite position at valid step 1"),
         (w.object_state(1.0, 1.0, heading=float("nan")), "track id 7 has a non-finite heading at valid step 1"),
+        # finite in the proto's double, inf in the shards' float32: refused, naming the field
+        (w.object_state(1e39, 1.0), r"track id 7 has an out-of-range \(1e\+39: beyond float32's ±3\.403e\+38, the "
+                                    r"shards' type\) position at valid step 1"),
+        (w.object_state(1.0, -3.5e38), r"track id 7 has an out-of-range \(-3\.5e\+38: .*\) position at valid step 1"),
     ],
-    ids=["nan-x", "inf-y", "nan-heading"],
+    ids=["nan-x", "inf-y", "nan-heading", "1e39-x", "-3.5e38-y"],
 )
 def test_non_finite_value_at_valid_state(decoder: str, state: bytes, pattern: str) -> None:
     states = [w.object_state(0.0, 0.0), state, w.object_state(2.0, 0.0)]
@@ -124,6 +128,19 @@ def test_non_finite_value_at_invalid_state_is_accepted(decoder: str) -> None:
     states = [w.object_state(0.0, 0.0), bad, w.object_state(2.0, 0.0)]
     scene = decode_scenario(w.scenario(tracks=[w.track(7, 1, states=states), w.track(8, 1, 3)]), decoder)  # type: ignore[arg-type]
     assert scene.tracks.valid[0].tolist() == [True, False, True]
+
+
+@pytest.mark.parametrize("decoder", DECODERS)
+def test_map_point_beyond_float32_names_the_file_record_and_feature(decoder: str, tmp_path: Path) -> None:
+    payload = w.scenario(features=[w.map_feature(41, (w.LANE, w.lane([(0, 0), (2e39, 0)])))])
+    path = tmp_path / "far.tfrecord"
+    write_tfrecord(path, [payload])
+    with pytest.raises(WomdFormatError, match=rf"{re.escape(str(path))}: record 0 at byte 0 .*map feature id 41 has "
+                                              r"an out-of-range \(2e\+39"):
+        list(read_womd_file(path, decoder=decoder))  # type: ignore[arg-type]
+    # the largest float32 itself still fits
+    edge = w.scenario(features=[w.map_feature(41, (w.LANE, w.lane([(0, 0), (FLOAT32_MAX, 0)])))])
+    assert decode_scenario(edge, decoder).map.points[1, 0] == FLOAT32_MAX  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("decoder", DECODERS)
