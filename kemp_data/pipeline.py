@@ -16,8 +16,9 @@ Every shard is written into a staging folder inside the output folder (`.staging
 after the inputs and options), under a temporary name renamed when complete, and recorded in a small
 done-file with its CRC-32C. Only when every shard is done do they move into place and the manifest is
 written (last). A failed run leaves the output folder as it was. An interrupted one (Ctrl-C, SIGTERM,
-SIGKILL, a power cut) leaves its staging folder: `resume=True` keeps the shards whose files still match
-their done-files and redoes the rest. A lock file keeps two runs from writing the same folder at once.
+SIGKILL of the driver, a worker killed under it), and a failed resumed one, leave the staging folder:
+`resume=True` keeps the shards whose files still match their done-files and redoes the rest. Nothing is
+fsynced (docs/scale.md#resuming). A lock file keeps two runs from writing the same folder at once.
 """
 
 from __future__ import annotations
@@ -55,6 +56,11 @@ _DONE = "done"  # sub-folder of the staging folder: one JSON per finished shard
 
 class ConversionError(RuntimeError):
     """The conversion cannot run or stopped; the message names the file or record at fault."""
+
+
+class WorkerDied(ConversionError):
+    """A worker process (or Ray worker) died under the driver: killed, out of memory. Its shard is redone by
+    --resume; every shard finished before is kept."""
 
 
 class SceneReader(Protocol):
@@ -432,8 +438,7 @@ class _ProcessExecutor:
         try:
             return handle.result()
         except BrokenProcessPool:
-            raise ConversionError("a worker process died (killed, or out of memory?); the shards finished so "
-                                  "far are kept: run again with --resume to continue") from None
+            raise WorkerDied("a worker process died (killed, or out of memory?)") from None
 
     def close(self, *, abort: bool) -> None:
         if abort:
@@ -517,8 +522,7 @@ class _RayExecutor:
                 raise cause from None
             raise ConversionError(str(exc).splitlines()[0]) from None
         except WorkerCrashedError:
-            raise ConversionError("a Ray worker died (killed, or out of memory?); the shards finished so far "
-                                  "are kept: run again with --resume to continue") from None
+            raise WorkerDied("a Ray worker died (killed, or out of memory?)") from None
 
     def close(self, *, abort: bool) -> None:
         if self._started:
@@ -754,6 +758,7 @@ def convert(
     staging = out / f"{_STAGING}{fp}"
     with _locked(out):
         owns_staging = keep_staging = False
+        continue_from: Path | None = None
         try:
             continue_from, finished = _check_out(out, overwrite, resume, fp)
             if finished:
@@ -783,7 +788,13 @@ def convert(
             summary.sources = [results[t.index] for t in tasks]
             summary.seconds = time.perf_counter() - t0
             _commit(out, staging, summary, config, {**extra, "fingerprint": fp, "grouped": group is not None})
+        except WorkerDied as exc:  # the finished shards are good: keep them for --resume, and say so
+            done = _count_done(staging) if staging.is_dir() else 0
+            raise WorkerDied(f"{exc}; {done} of {len(tasks)} shard(s) were finished and are kept in {staging}: run "
+                             "the same command with --resume to continue") from None
         except BaseException:
+            # A resumed run never deletes what the earlier run finished; an interrupted one keeps its own.
+            keep_staging = keep_staging or continue_from is not None
             if owns_staging and not keep_staging:
                 shutil.rmtree(staging, ignore_errors=True)
             if created and not keep_staging:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -253,3 +254,77 @@ def test_the_lock_holds_against_racing_processes(tmp_path: Path) -> None:
     assert all(p.returncode == 0 for p in procs)
     assert sum(h for h, _ in results) >= 200 and sum(h > 0 for h, _ in results) >= 3, results  # they took turns
     assert sum(o for _, o in results) == 0, results
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:  # the field after the state: the parent's pid
+                out.append(int(p.name))
+    return out
+
+
+def _workers_of(pid: int) -> list[int]:
+    """The conversion's worker processes: the children of the driver's fork server (from /proc)."""
+    servers = []
+    for child in _children(pid):
+        try:
+            if b"forkserver" in Path(f"/proc/{child}/cmdline").read_bytes():
+                servers.append(child)
+        except OSError:
+            continue
+    return [w for s in servers for w in _children(s)]
+
+
+def test_a_killed_worker_keeps_the_finished_shards(inputs: Path, uninterrupted: Path, tmp_path: Path) -> None:
+    """kill -9 of one worker (what the out-of-memory killer does): the driver stops with one line saying how
+    many shards it kept, keeps them, and --resume ends with the uninterrupted run's bytes."""
+    out = tmp_path / "out"
+    proc = _start(inputs, out)
+    _wait_for_done_shards(out, proc, 3)
+    workers: list[int] = []
+    t0 = time.monotonic()
+    while len(workers) < 2 and time.monotonic() - t0 < 60:
+        workers = _workers_of(proc.pid)
+    assert workers, "no worker process found"
+    os.kill(workers[0], signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, stderr
+    line = stderr.strip().splitlines()[-1]
+    assert line.startswith("error: a worker process died (killed, or out of memory?); ") and "--resume" in line, line
+    kept = int(line.split("; ")[1].split(" of ")[0])
+    staging = next(out.glob(".staging-*"))
+    assert kept >= 3 and len(list((staging / "done").glob("*.json"))) == kept  # said truthfully, and kept
+    assert not (out / "manifest.json").exists()
+    res = _resume(inputs, out)
+    assert res.returncode == 0, res.stderr
+    assert f"resumed: {kept} of {NUM_FILES} shard(s)" in res.stdout or "resumed:" in res.stdout
+    same_folder(uninterrupted, out)
+
+
+def test_a_failed_resume_keeps_what_the_first_run_finished(inputs: Path, tmp_path: Path) -> None:
+    """A resumed run that fails (here: an input that has become unreadable) does not delete the shards the
+    interrupted run had finished."""
+    work = tmp_path / "in"
+    shutil.copytree(inputs, work)
+    out = tmp_path / "out"
+    proc = _start(work, out)
+    _wait_for_done_shards(out, proc, 3)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    staging = next(out.glob(".staging-*"))
+    before = sorted(p.name for p in (staging / "done").glob("*.json"))
+    last = sorted(work.iterdir())[-1]  # not finished yet: the shards finish in order, 2 at a time
+    assert f"{last.name}.json" not in " ".join(before)
+    data = bytearray(last.read_bytes())
+    data[20] ^= 0xFF  # a bad payload CRC in its first record
+    last.write_bytes(bytes(data))
+    res = _resume(work, out)
+    assert res.returncode == 1 and "bad" in res.stderr, res.stderr
+    after = sorted(p.name for p in (staging / "done").glob("*.json"))
+    assert set(before) <= set(after), (before, after)
