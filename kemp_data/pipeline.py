@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from kemp_data import __version__
-from kemp_data.io.fs import as_input, expand_url, input_identity, input_size, is_url
+from kemp_data.io.fs import as_input, expand_url, input_crc32c, input_identity, input_size, input_version, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import MANIFEST, SAMPLES_DIR, TRACKS_DIR, crc32c_file, samples_file, tracks_file
@@ -85,6 +85,7 @@ class InputFile:
     skipped_records: int
     payload_format: str = ""
     span: tuple[int, int] | None = None  # the bytes [start, end) of the file this shard holds, when cut
+    version: str | None = None  # kemp_data.io.fs.input_version when it was read (done-files only)
 
 
 @dataclass
@@ -107,6 +108,12 @@ class SourceResult:
     # The shard's input files when it holds several (then path is the first, bytes and counts are totals).
     inputs: list[InputFile] = field(default_factory=list)
     span: tuple[int, int] | None = None  # the byte range of `path` the shard holds, when files are cut
+    version: str | None = None  # of `path` when it was read (single-input shards; done-files only)
+
+    def input_files(self) -> list[InputFile]:
+        """Every input of the shard, with what was recorded of it."""
+        return self.inputs or [InputFile(path=self.path, bytes=self.bytes, crc32c=self.crc32c, records=self.records,
+                                         skipped_records=self.skipped_records, span=self.span, version=self.version)]
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> SourceResult:
@@ -127,6 +134,7 @@ class ConversionSummary:
     executor: str = "local"
     address: str | None = None  # the Ray cluster joined, if any
     resumed_shards: int = 0  # shards kept from an interrupted run (resume)
+    changed_inputs: list[str] = field(default_factory=list)  # inputs changed since the interrupted run: redone
     already_complete: bool = False  # resume found the folder finished: nothing was converted
 
     @property
@@ -169,6 +177,10 @@ class ConversionSummary:
         if self.resumed_shards:
             lines.append(f"  resumed: {self.resumed_shards} of {len(self.sources)} shard(s) were kept from the "
                          "interrupted run (verified by CRC-32C); the rest were converted now")
+        if self.changed_inputs:
+            shown = ", ".join(self.changed_inputs[:5]) + (", ..." if len(self.changed_inputs) > 5 else "")
+            lines.append(f"  redone: {len(self.changed_inputs)} input(s) changed since the interrupted run "
+                         f"(CRC-32C of their bytes; ETag or modification time for URLs): {shown}")
         if self.skipped_records:
             lines.append(f"  skipped {self.skipped_records} corrupt record(s) (--skip-corrupt)")
         other = sorted({s.payload_format for s in self.sources if s.payload_format not in ("", "Scenario")})
@@ -350,6 +362,7 @@ def _finish(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, 
         tracks_file=task.tracks, tracks_bytes=(staging / task.tracks).stat().st_size,
         tracks_crc32c=crc32c_file(staging / task.tracks), payload_format=first.payload_format,
         inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
+        version=first.version if len(inputs) == 1 else None,
     )
     done = _done_file(staging, task.name)
     tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
@@ -371,6 +384,7 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                 TracksWriter(staging / task.tracks, job.compression) as twriter:
             for name in task.files:
                 path = as_input(name)
+                version = input_version(path)  # before reading: a change while it is read is noticed later
                 stats = ReadStats()
                 span = task.span
                 start = span.start if span is not None else 0
@@ -387,7 +401,8 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                 done_bytes += size
                 inputs.append(InputFile(path=name, bytes=size, crc32c=stats.crc32c, records=stats.records,
                                         skipped_records=stats.skipped, payload_format=stats.payload_format,
-                                        span=(span.start, span.end) if span is not None else None))
+                                        span=(span.start, span.end) if span is not None else None,
+                                        version=version))
         report(done_bytes, scenarios, final=True)
         return _finish(job, task, inputs, scenarios, samples, skipped_targets)
 
@@ -646,8 +661,25 @@ def _verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
     return results
 
 
-def _kept_shards(staging: Path, tasks: Sequence[ShardTask]) -> dict[int, SourceResult]:
-    """The finished shards of an interrupted run whose files still match their done-files."""
+def _input_changed(f: InputFile) -> bool:
+    """Whether an input differs from what a done-file recorded of it. Same size is given (the fingerprint holds
+    every input's size). A local file's bytes are read again and their CRC-32C decides (a file rewritten in
+    place can keep its size and get its old modification time back); a URL's unchanged modification time or
+    ETag is trusted instead, since reading it again means downloading it again."""
+    path = as_input(f.path)
+    try:
+        if is_url(f.path) and f.version is not None and input_version(path) == f.version:
+            return False
+        start, end = f.span if f.span is not None else (0, None)
+        return not f.crc32c or input_crc32c(path, start, end) != f.crc32c
+    except OSError:
+        return True  # gone or unreadable: convert it again (and fail there, naming it)
+
+
+def _kept_shards(staging: Path, tasks: Sequence[ShardTask],
+                 changed: list[str] | None = None) -> dict[int, SourceResult]:
+    """The finished shards of an interrupted run whose files still match their done-files and whose inputs have
+    not changed since (the inputs that have are appended to `changed`)."""
     kept: dict[int, SourceResult] = {}
     for task in tasks:
         done = _done_file(staging, task.name)
@@ -659,6 +691,11 @@ def _kept_shards(staging: Path, tasks: Sequence[ShardTask]) -> dict[int, SourceR
                  for f, size, crc in ((result.shard, result.shard_bytes, result.shard_crc32c),
                                       (result.tracks_file, result.tracks_bytes, result.tracks_crc32c)))
         if ok and result.shard == task.name:
+            stale = [f.path for f in result.input_files() if _input_changed(f)]
+            if stale:
+                if changed is not None:
+                    changed.extend(stale)
+                continue
             kept[task.index] = result
     return kept
 
@@ -773,8 +810,9 @@ def convert(
                 (staging / sub).mkdir(parents=True, exist_ok=True)
             for tmp in staging.rglob(".*.tmp-*"):
                 tmp.unlink()  # what a killed run was writing
-            kept = _kept_shards(staging, tasks) if continue_from is not None else {}
-            summary.resumed_shards = len(kept)
+            changed: list[str] = []
+            kept = _kept_shards(staging, tasks, changed) if continue_from is not None else {}
+            summary.resumed_shards, summary.changed_inputs = len(kept), changed
             job = Job(dataset=dataset, reader=reader, config=config, fmt=fmt, staging=str(staging),
                       grouped=group is not None, compression=compression)
             todo = [t for t in tasks if t.index not in kept]

@@ -84,3 +84,34 @@ def expand_url(url: str, patterns: Sequence[str]) -> list[str]:
     else:
         raise FileNotFoundError(f"{url}: no such file or folder")
     return [unstrip(f) for f in found if not f.rsplit("/", 1)[-1].startswith(".")]
+
+
+def input_version(path: InputPath) -> str | None:
+    """What changes when a file is rewritten in place: its modification time (ns) for a local file; for a URL,
+    the file system's modification time, ETag or generation when it gives one; None when nothing is known."""
+    if not is_url(path):
+        return str(os.stat(path).st_mtime_ns)
+    fs, p = _fs(str(path))
+    info = fs.info(p)
+    for key in ("mtime", "updated", "LastModified", "last_modified", "ETag", "etag", "generation", "md5Hash"):
+        if info.get(key) not in (None, ""):
+            return f"{key}={info[key]}"
+    return None
+
+
+def input_crc32c(path: InputPath, start: int = 0, end: int | None = None) -> str:
+    """CRC-32C (hex) of the bytes [start, end) of a file (the whole file by default), read in 4 MB chunks."""
+    import google_crc32c
+
+    c = google_crc32c.Checksum()
+    with open_input(path) as f:
+        f.seek(start)
+        left = None if end is None else end - start
+        while left is None or left > 0:
+            chunk = f.read(4 << 20 if left is None else min(4 << 20, left))
+            if not chunk:
+                break
+            c.update(chunk)
+            if left is not None:
+                left -= len(chunk)
+    return c.hexdigest().decode()

@@ -328,3 +328,39 @@ def test_a_failed_resume_keeps_what_the_first_run_finished(inputs: Path, tmp_pat
     assert res.returncode == 1 and "bad" in res.stderr, res.stderr
     after = sorted(p.name for p in (staging / "done").glob("*.json"))
     assert set(before) <= set(after), (before, after)
+
+
+def test_resume_redoes_a_shard_whose_input_changed_in_place(inputs: Path, tmp_path: Path) -> None:
+    """An input rewritten after its shard was finished, with the same size and even its old modification time
+    put back (a repaired or re-downloaded file): the resume notices (CRC-32C), redoes that shard, says which
+    input, and ends with what a conversion of the new inputs gives."""
+    from kemp_data.io.tfrecord import read_tfrecord
+    from kemp_data.womd.proto import message_class
+
+    work = tmp_path / "in"
+    shutil.copytree(inputs, work)
+    out = tmp_path / "out"
+    proc = _start(work, out)
+    _wait_for_done_shards(out, proc, 3)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    first = sorted(work.iterdir())[0]  # its shard is finished: shards finish in order, 2 at a time
+    assert (next(out.glob(".staging-*")) / "done" / "part-00000-of-00016.parquet.json").exists()
+    stat = first.stat()
+    payloads = [r.payload for r in read_tfrecord(first)]
+    scenario = message_class("Scenario").FromString(payloads[0])
+    state = next(s for s in scenario.tracks[0].states if s.valid)
+    state.center_x += 0.25  # a double: the same encoded size
+    payloads[0] = scenario.SerializeToString()
+    write_tfrecord(first, payloads, overwrite=True)
+    os.utime(first, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert first.stat().st_size == stat.st_size and first.stat().st_mtime_ns == stat.st_mtime_ns
+
+    res = _resume(work, out)
+    assert res.returncode == 0, res.stderr
+    want = ("redone: 1 input(s) changed since the interrupted run (CRC-32C of their bytes; ETag or modification "
+            f"time for URLs): {first}")
+    assert want in res.stdout, res.stdout
+    fresh = tmp_path / "fresh"
+    convert_womd([work], fresh, decoder="protobuf")
+    same_folder(fresh, out)
