@@ -285,16 +285,51 @@ def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str
 _progress_queue: Any = None  # set in worker processes by _init_worker
 
 
-def _init_worker(progress_queue: Any) -> None:
+_driver_pid: int | None = None  # set in worker processes by _init_worker
+
+
+def _driver_alive() -> bool:
+    """In a worker: whether the driver that started it still runs (True outside workers)."""
+    if _driver_pid is None:
+        return True
+    try:
+        os.kill(_driver_pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _exit_with(driver_pid: int) -> None:
+    """Block until the driver process is gone, then end this worker at once: a worker's parent is the fork
+    server, not the driver, so PR_SET_PDEATHSIG alone leaves workers converting (and writing shards into a
+    folder nobody holds the lock of) after a kill -9 of the driver."""
+    import select
+
+    try:
+        fd = os.pidfd_open(driver_pid)
+    except (AttributeError, OSError):  # no pidfds (old kernel, not Linux): poll
+        while _driver_alive():
+            time.sleep(0.1)
+    else:
+        select.select([fd], [], [])
+    os._exit(70)
+
+
+def _init_worker(progress_queue: Any, driver_pid: int | None = None) -> None:
     import signal
 
-    global _progress_queue
+    global _progress_queue, _driver_pid
     _progress_queue = progress_queue
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver handles Ctrl-C and stops the workers
     with contextlib.suppress(Exception):  # Linux: die with the parent rather than write on as an orphan
         import ctypes
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if driver_pid is not None:
+        _driver_pid = driver_pid
+        threading.Thread(target=_exit_with, args=(driver_pid,), daemon=True, name="kemp-driver-watch").start()
 
 
 class _Reporter:
@@ -364,6 +399,8 @@ def _finish(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, 
         inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
         version=first.version if len(inputs) == 1 else None,
     )
+    if not _driver_alive():  # the driver was killed: this shard must not count as done in a folder nobody holds
+        os._exit(70)
     done = _done_file(staging, task.name)
     tmp = done.with_name(f".{done.name}.tmp-{os.getpid()}")
     with _writing(done):
@@ -424,7 +461,7 @@ class _ProcessExecutor:
                                         "kemp_data._warmup"])
         self._queue = ctx.Queue()
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                         initargs=(self._queue,))
+                                         initargs=(self._queue, os.getpid()))
         self._stop = threading.Event()
         self._drain = threading.Thread(target=self._drain_progress, args=(on_progress,), daemon=True)
         self._drain.start()

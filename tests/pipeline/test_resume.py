@@ -364,3 +364,42 @@ def test_resume_redoes_a_shard_whose_input_changed_in_place(inputs: Path, tmp_pa
     fresh = tmp_path / "fresh"
     convert_womd([work], fresh, decoder="protobuf")
     same_folder(fresh, out)
+
+
+def _session_processes(sid: int) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                fields = (p / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and fields[0] != "Z":  # the session id; zombies hold nothing
+                out.append(int(p.name))
+    return out
+
+
+def test_killing_the_driver_leaves_no_process_and_no_later_shard(inputs: Path, uninterrupted: Path,
+                                                                 tmp_path: Path) -> None:
+    """kill -9 of the driver alone: its workers, fork server and resource tracker are gone within seconds and
+    no shard is finished after the kill, so a --resume started at once runs alone and ends byte-identical."""
+    out = tmp_path / "out"
+    proc = _start(inputs, out)
+    _wait_for_done_shards(out, proc, 3)
+    t0 = time.monotonic()
+    while len(_workers_of(proc.pid)) < 2 and time.monotonic() - t0 < 60:
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    staging = next(out.glob(".staging-*"))
+    at_kill = len(list((staging / "done").glob("*.json")))
+    t0 = time.monotonic()
+    while _session_processes(proc.pid) and time.monotonic() - t0 < 10:
+        time.sleep(0.05)
+    left = _session_processes(proc.pid)
+    assert not left, [Path(f"/proc/{p}/cmdline").read_bytes() for p in left]
+    time.sleep(0.5)
+    assert len(list((staging / "done").glob("*.json"))) <= at_kill + 2  # at most the shards being committed
+    res = _resume(inputs, out)
+    assert res.returncode == 0, res.stderr
+    same_folder(uninterrupted, out)
