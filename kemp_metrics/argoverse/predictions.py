@@ -507,8 +507,18 @@ def predictions_from_arrays(dataset: Dataset, scenario_ids: Sequence[str], track
     """ArgoversePredictions from per-agent arrays (any order): trajectories (U, M, T, 2), probabilities (U, M),
     num_modes (U,). Validated like a file."""
     traj = np.asarray(trajectories, dtype=np.float64)
+    if traj.ndim != 4 or traj.shape[-1] != 2:
+        raise PredictionError(f"{source}: trajectories must be (agents, modes, steps, 2), not {traj.shape}")
     u, m = traj.shape[:2]
+    if len(scenario_ids) != u or len(track_ids) != u:
+        raise PredictionError(f"{source}: {u} agents' trajectories but {len(scenario_ids)} scenario ids and "
+                              f"{len(track_ids)} track ids")
+    if probabilities is not None and np.shape(probabilities) != (u, m):
+        raise PredictionError(f"{source}: probabilities of shape {np.shape(probabilities)} for trajectories of "
+                              f"{u} agents x {m} modes (expected ({u}, {m}))")
     n = np.full(u, m, np.int64) if num_modes is None else np.asarray(num_modes, np.int64)
+    if n.shape != (u,) or (n < 1).any() or (n > m).any():
+        raise PredictionError(f"{source}: num_modes must be {u} counts between 1 and {m}")
     agent = np.repeat(np.arange(u), n)
     start = np.r_[0, np.cumsum(n)[:-1]]
     slot = np.arange(len(agent)) - start[agent]

@@ -42,7 +42,7 @@ from kemp_metrics.errors import PredictionError
 pytestmark = pytest.mark.parity
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def _av2_venv() -> None:
     if av2_python() is None:
         skip_or_fail(SKIP_REASON)

@@ -240,3 +240,18 @@ def test_challenge_submission_column_check(tmp_path: Path) -> None:
     pq.write_table(pa.table(d), tmp_path / "sub.parquet")
     with pytest.raises(PredictionError, match="missing column.*predicted_trajectory_y"):
         read_challenge_submission(tmp_path / "sub.parquet")
+
+
+@pytest.mark.parametrize(("probabilities", "match"), [
+    (np.full((1, 5), 0.2), r"probabilities of shape \(1, 5\) for trajectories of 1 agents x 6 modes"),
+    (np.array([[1.0, 0.0]]), r"probabilities of shape \(1, 2\) for trajectories of 1 agents x 1 modes"),
+], ids=["5-probs-6-modes", "2-probs-1-mode"])
+def test_predictions_from_arrays_refuses_mismatched_probabilities(probabilities: np.ndarray, match: str) -> None:
+    """As av2's own API does (ValueError): an IndexError and a silent acceptance before."""
+    from kemp_metrics.argoverse.predictions import predictions_from_arrays
+
+    modes = probabilities.shape[1] + 1 if probabilities.shape[1] == 5 else 1
+    traj = np.zeros((1, modes, 60, 2))
+    with pytest.raises(PredictionError, match=match) as info:
+        predictions_from_arrays("av2", ["s"], ["t"], traj, probabilities)
+    assert isinstance(info.value, ValueError)

@@ -37,7 +37,7 @@ def official_python() -> Path | None:
 pytestmark = pytest.mark.parity
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def _official_venv() -> None:
     if official_python() is None:
         skip_or_fail("official WOMD venv not found: run tools/official_womd/build_venv.sh or set "
