@@ -76,8 +76,13 @@ def main(shards: tuple[Path, ...], val: tuple[Path, ...], run_dir: Path, config_
 
         model, training = {}, {}
         if resume and (run_dir / "config.json").is_file():  # resume from the run's own configs unless overridden
-            saved = json.loads((run_dir / "config.json").read_text())
-            model, training = dict(saved["model"]), dict(saved["training"])
+            path = run_dir / "config.json"
+            try:
+                saved = json.loads(path.read_text())
+                model, training = dict(saved["model"]), dict(saved["training"])
+            except (ValueError, KeyError, TypeError) as exc:  # empty, truncated, edited
+                raise ValueError(f"{path}: not a kemp-train run config ({type(exc).__name__}: {exc}); it cannot be "
+                                 "resumed: start a new run (another --out, or delete the folder)") from None
         file_model, file_training = read_config_file(config_file)
         model.update(file_model)
         training.update(file_training)

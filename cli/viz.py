@@ -17,6 +17,11 @@ def _need_matplotlib() -> None:
         raise RuntimeError("kemp-viz needs matplotlib, the optional 'viz' extra: pip install 'kemp[viz]'") from None
 
 
+# The largest picture kemp-viz draws (matplotlib's Agg renderer refuses sides over 2^16; memory goes first).
+MAX_SIDE_PX = 16_384
+MAX_PIXELS = 16_384 * 16_384
+
+
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="kemp")
 @click.argument("source", type=click.Path(path_type=Path))
@@ -36,9 +41,10 @@ def _need_matplotlib() -> None:
 @click.option("--radius", type=float, help="Half-width of the view around the targets, metres [default: fit].")
 @click.option("--fit", type=click.Choice(["targets", "all"]), default="targets", show_default=True,
               help="Without --radius: fit the view to the targets' trajectories or to every drawn agent.")
-@click.option("--size", "size_in", type=float, default=6.0, show_default=True,
+@click.option("--size", "size_in", type=click.FloatRange(0.5, 50), default=6.0, show_default=True,
               help="Width and height of one scenario's panel, inches.")
-@click.option("--dpi", type=float, default=100.0, show_default=True, help="Pixels per inch (PNG).")
+@click.option("--dpi", type=click.FloatRange(10, 1200), default=100.0, show_default=True,
+              help="Pixels per inch (PNG).")
 @click.option("--format", "fmt", type=click.Choice(["png", "svg"]), help="[default: from the --out extension].")
 @click.option("--legend/--no-legend", default=False, show_default=True, help="A colour legend in each panel.")
 @click.option("--title/--no-title", default=True, show_default=True, help="The scenario id in each panel.")
@@ -74,6 +80,12 @@ def main(source: Path, out: Path, scenario_ids: tuple[str, ...], grid: int | Non
             raise ValueError("give --grid N (the first N scenarios) or several --scenario-id, not both")
         if grid is not None and grid < 1:
             raise ValueError(f"--grid must be >= 1, got {grid}")
+        side = size_in * dpi
+        panels = grid or max(1, len(scenario_ids))
+        if side > MAX_SIDE_PX or panels * side * side > MAX_PIXELS:
+            raise ValueError(f"--size {size_in:g} x --dpi {dpi:g} makes {panels} panel(s) of {side:,.0f} x {side:,.0f} "
+                             f"pixels: more than the {MAX_SIDE_PX:,} pixels a side and {MAX_PIXELS:,} pixels in all "
+                             "a picture may have here (lower --size or --dpi)")
         options = RenderOptions(agents=agents, radius_m=radius, fit=fit, size_in=size_in, dpi=dpi, title=title,
                                 legend=legend, tracks=tracks or None)
         views = load_scene_views(source, list(scenario_ids) or None, limit=grid or 1, kind=kind, map_dir=map_dir)

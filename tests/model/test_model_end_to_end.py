@@ -168,6 +168,11 @@ def test_kemp_train_and_kemp_predict(tmp_path: Path, womd_shards: Path) -> None:
                "--device", "cpu")
     assert r.exit_code == 0, r.output
     assert r.stdout.startswith("wrote 48 rows (12 agents x 4 modes, 80 points, womd)")
+    # a damaged run config: one line naming it (was json's "Expecting value")
+    for text in ("", '{"model": {}}', "[1, 2]"):
+        (tmp_path / "run" / "config.json").write_text(text)
+        line = one_error(invoke(train_main, womd_shards, "--out", tmp_path / "run", "--max-steps", "5", "--resume"))
+        assert line.startswith(f"error: {tmp_path / 'run' / 'config.json'}: not a kemp-train run config"), line
     r = invoke(predict_main, "--baseline", "constant-velocity", womd_shards, "--out", tmp_path / "cv.parquet")
     assert r.exit_code == 0 and "12 agents x 1 modes, 16 points" in r.stdout, r.output
 

@@ -59,7 +59,8 @@ def test_single_grid_svg_and_options(tmp_path: Path, viz_shards: Path) -> None:
     assert code == 0 and "<svg" in (tmp_path / "x.picture").read_text()
 
 
-@pytest.mark.parametrize("case", ["missing-id", "unreadable", "no-source", "mismatch", "bad-format", "bad-keyframes"])
+@pytest.mark.parametrize("case", ["missing-id", "unreadable", "no-source", "mismatch", "bad-format", "bad-keyframes",
+                                  "too-many-pixels"])
 def test_errors_are_one_line(tmp_path: Path, case: str) -> None:
     bad = tmp_path / "garbage.tfrecord"
     bad.write_bytes(b"this is not a tfrecord at all" * 10)
@@ -74,6 +75,9 @@ def test_errors_are_one_line(tmp_path: Path, case: str) -> None:
         "bad-format": ([FIXTURES], ["unknown picture format 'gif'"]),
         "bad-keyframes": ([FIXTURES, "--scenario-id", "synth00000000002", "--predictions", preds, "--keyframes", 7],
                           ["7 keyframes do not divide the 80 future steps"]),
+        # a MemoryError traceback before: bounded, one line, before anything is drawn
+        "too-many-pixels": ([FIXTURES, "--grid", 4, "--size", 40, "--dpi", 1000],
+                            ["--size 40 x --dpi 1000 makes 4 panel(s) of 40,000 x 40,000 pixels", "lower --size"]),
     }[case]
     out = tmp_path / ("x.gif" if case == "bad-format" else "x.png")
     code, stdout, stderr = run([*args, "--out", out])
