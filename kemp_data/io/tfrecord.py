@@ -206,7 +206,11 @@ def read_tfrecord(
             length, length_crc = _HEADER.unpack(header)
             if masked_crc32c(header[:8]) != length_crc or length > MAX_RECORD_BYTES:
                 if not skip_corrupt:
-                    raise TFRecordError(f"{path}: bad length CRC in record header at byte {offset}")
+                    if masked_crc32c(header[:8]) != length_crc:
+                        raise TFRecordError(f"{path}: bad length CRC in record header at byte {offset}")
+                    raise TFRecordError(f"{path}: record at byte {offset} claims {length:,} payload bytes, more than "
+                                        f"the {MAX_RECORD_BYTES:,} a record may hold (its length CRC is valid: a "
+                                        "damaged or hostile file)")
                 stats.skipped += 1
                 _resync(s)
                 continue

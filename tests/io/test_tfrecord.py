@@ -254,7 +254,8 @@ def test_implausible_length_is_corruption(tmp_path: Path) -> None:
     length = struct.pack("<Q", 1 << 40)
     path = tmp_path / "huge.tfrecord"
     path.write_bytes(length + struct.pack("<I", masked_crc32c(length)) + b"xyz")
-    with pytest.raises(TFRecordError, match=rf"{path.name}: bad length CRC in record header at byte 0"):
+    with pytest.raises(TFRecordError, match=rf"{path.name}: record at byte 0 claims 1,099,511,627,776 payload bytes, "
+                                            r"more than the 2,147,483,648 a record may hold \(its length CRC is valid"):
         list(read_tfrecord(path))
     stats = ReadStats()
     assert list(read_tfrecord(path, skip_corrupt=True, stats=stats)) == []
