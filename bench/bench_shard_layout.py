@@ -131,16 +131,12 @@ print(json.dumps(out))
 
 
 def _generate(workdir: Path, scenarios: int, files: int) -> tuple[list[Path], Path]:
+    """bench_womd_convert's realistic scenarios, and one more file of a single scenario to warm up on."""
+    from bench_womd_convert import _generate as realistic_files  # bench/ is this script's folder
+
     from kemp_data.womd.synthetic import write_synthetic_file
 
-    paths = []
-    per = max(1, scenarios // files)
-    for i in range(files):
-        p = workdir / f"layout.tfrecord-{i:05d}-of-{files:05d}"
-        if not p.exists():
-            write_synthetic_file(p, list(range(1000 + i * per, 1000 + (i + 1) * per)), num_tracks=80,
-                                 num_map_points=20_000, num_to_predict=4)
-        paths.append(p)
+    paths = realistic_files(workdir, scenarios, files)
     warm = workdir / "warm.tfrecord"
     if not warm.exists():
         write_synthetic_file(warm, [1], num_tracks=80, num_map_points=20_000, num_to_predict=4)

@@ -134,21 +134,9 @@ def _iter_shards(folder: Path, wanted: set[str] | None) -> Iterator[SceneView]:
 
 def _shard_scenario_ids(folder: Path) -> list[str]:
     """The scenario ids of a shard folder's ground-truth tables, in order."""
-    import pyarrow as pa
-    import pyarrow.ipc as ipc
-    import pyarrow.parquet as pq
+    from kemp_data.shards.folder import scenario_ids
 
-    from kemp_data.shards.manifest import check_size, read_manifest
-
-    ids: list[str] = []
-    for shard in read_manifest(folder)["shards"]:
-        path = check_size(folder, shard["tracks_file"], shard["tracks_bytes"])
-        if path.suffix == ".arrow":
-            with pa.memory_map(str(path)) as source:
-                ids += ipc.open_file(source).read_all().column("scenario_id").to_pylist()
-        else:
-            ids += pq.read_table(path, columns=["scenario_id"]).column("scenario_id").to_pylist()
-    return ids
+    return [sid for shard in scenario_ids(folder) for sid in shard]
 
 
 def iter_scene_views(source: str | os.PathLike[str], *, kind: str | None = None,

@@ -132,8 +132,11 @@ def scenario_ids(folder: str | os.PathLike[str], *, verify_files: bool = True) -
     for shard in m["shards"]:
         path = (verify_file(folder, shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"])
                 if verify_files else Path(folder) / shard["tracks_file"])
-        out.append([st.scenario_id for st in read_tracks_file(path)] if path.suffix == ".arrow"
-                   else pq.read_table(path, columns=["scenario_id"]).column("scenario_id").to_pylist())
+        if path.suffix == ".arrow":
+            with pa.memory_map(str(path)) as source:
+                out.append(ipc.open_file(source).read_all().column("scenario_id").to_pylist())
+        else:
+            out.append(pq.read_table(path, columns=["scenario_id"]).column("scenario_id").to_pylist())
     return out
 
 

@@ -44,6 +44,18 @@ def _wait_for_done_shards(out: Path, proc: subprocess.Popen[str], n: int, timeou
     pytest.fail("no shard finished in time")
 
 
+def _killed_part_way(inputs: Path, tmp_path: Path) -> tuple[Path, Path]:
+    """A copy of the inputs and a conversion of it SIGKILLed (the whole process group) after 3 shards."""
+    work = tmp_path / "in"
+    shutil.copytree(inputs, work)
+    out = tmp_path / "out"
+    proc = _start(work, out)
+    _wait_for_done_shards(out, proc, 3)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    return work, out
+
+
 def _resume(inputs: Path, out: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(_cli(inputs, "--out", out, "--decoder", "protobuf", "--workers", "2", "-q", "--resume"),
                           capture_output=True, text=True, timeout=300, check=False)
@@ -281,20 +293,14 @@ def test_a_killed_worker_keeps_the_finished_shards(inputs: Path, uninterrupted: 
     assert not (out / "manifest.json").exists()
     res = _resume(inputs, out)
     assert res.returncode == 0, res.stderr
-    assert f"resumed: {kept} of {NUM_FILES} shard(s)" in res.stdout or "resumed:" in res.stdout
+    assert f"resumed: {kept} of {NUM_FILES} shard(s) were kept" in res.stdout, res.stdout
     same_folder(uninterrupted, out)
 
 
 def test_a_failed_resume_keeps_what_the_first_run_finished(inputs: Path, tmp_path: Path) -> None:
     """A resumed run that fails (here: an input that has become unreadable) does not delete the shards the
     interrupted run had finished."""
-    work = tmp_path / "in"
-    shutil.copytree(inputs, work)
-    out = tmp_path / "out"
-    proc = _start(work, out)
-    _wait_for_done_shards(out, proc, 3)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.communicate(timeout=30)
+    work, out = _killed_part_way(inputs, tmp_path)
     staging = next(out.glob(".staging-*"))
     before = sorted(p.name for p in (staging / "done").glob("*.json"))
     last = sorted(work.iterdir())[-1]  # not finished yet: the shards finish in order, 2 at a time
@@ -315,13 +321,7 @@ def test_resume_redoes_a_shard_whose_input_changed_in_place(inputs: Path, tmp_pa
     from kemp_data.io.tfrecord import read_tfrecord
     from kemp_data.womd.proto import message_class
 
-    work = tmp_path / "in"
-    shutil.copytree(inputs, work)
-    out = tmp_path / "out"
-    proc = _start(work, out)
-    _wait_for_done_shards(out, proc, 3)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.communicate(timeout=30)
+    work, out = _killed_part_way(inputs, tmp_path)
     first = sorted(work.iterdir())[0]  # its shard is finished: shards finish in order, 2 at a time
     assert (next(out.glob(".staging-*")) / "done" / "part-00000-of-00016.parquet.json").exists()
     stat = first.stat()
