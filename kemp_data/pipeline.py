@@ -24,7 +24,6 @@ fsynced (docs/scale.md#resuming). A lock file keeps two runs from writing the sa
 from __future__ import annotations
 
 import contextlib
-import errno
 import hashlib
 import json
 import os
@@ -38,6 +37,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from kemp_data import __version__
+from kemp_data.io.atomic import write_failure_reason
 from kemp_data.io.fs import as_input, expand_url, input_crc32c, input_identity, input_size, input_version, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
@@ -352,18 +352,7 @@ class _Reporter:
 
 def _write_error(path: Path, exc: OSError) -> ConversionError:
     """A clear one-line error for a failed write (full disk, quota, file size limit, read-only folder)."""
-    reason = exc.strerror or str(exc)
-    code = exc.errno
-    if code is None:  # pyarrow reports I/O errors without errno; recognise the common ones by their text
-        text = str(exc).lower()
-        code = (errno.ENOSPC if "no space left" in text else errno.EFBIG if "file too large" in text
-                else errno.EDQUOT if "quota" in text else None)
-    if code in (errno.ENOSPC, errno.EDQUOT):
-        reason = "no space left on the output device"
-    elif code == errno.EFBIG:
-        reason = "file too large for the output file system or the process's file size limit"
-    elif code in (errno.EROFS, errno.EACCES, errno.EPERM):
-        reason = "output is not writable"
+    reason = write_failure_reason(exc)
     for folder in path.parents:  # name the shard being written by the name it will have
         if folder.name.startswith(_STAGING):
             rel = path.relative_to(folder)

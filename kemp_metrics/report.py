@@ -8,12 +8,10 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
-from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
 
+from kemp_data.io.atomic import atomic_path
 from kemp_metrics.womd import MotionMetricsResult, TrajectoryType, precision_recall_curves
 from kemp_metrics.womd.metrics import OBJECT_TYPE_NAMES
 
@@ -65,24 +63,9 @@ def format_table(result) -> str:  # noqa: ANN001 - ScoreResult or MotionMetricsR
     return "\n".join(out)
 
 
-@contextmanager
-def _atomic(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds."""
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise OSError(f"{path.parent}: no such folder")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_json(result, path: str | os.PathLike[str]) -> None:  # noqa: ANN001
     """``{"dataset": "womd", "metrics": [...], "summary": {...}}`` (breakdowns without objects left out)."""
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
 
 
@@ -133,7 +116,7 @@ def write_per_agent(result, path: str | os.PathLike[str]) -> None:  # noqa: ANN0
     import pyarrow.parquet as pq
 
     table = per_agent_table(result)
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd")
 
 
@@ -178,6 +161,6 @@ def plot_pr_curves(result, path: str | os.PathLike[str], *, soft: bool = False) 
     if not types:
         axes[0, 0].text(0.5, 0.5, "no objects to score", ha="center", va="center")
     fig.tight_layout()
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     return len(curves)

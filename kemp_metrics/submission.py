@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kemp_data.io.atomic import atomic_path
 from kemp_metrics.errors import PredictionError, SubmissionError
 from kemp_metrics.predictions import NUM_POINTS, PredictionSet, group_modes, read_predictions
 
@@ -440,23 +441,17 @@ def write_submission(
             f"{preds.scenario_ids[preds.unit_scenario[u]]!r} does not fit the submission's int32 object_id"
         )
     total = -(-preds.num_scenarios // scenarios_per_shard)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shards = []
     mtime = int(time.time())
-    try:
-        with open(tmp, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=mtime) as gz, \
-                tarfile.open(fileobj=gz, mode="w", format=tarfile.PAX_FORMAT) as tar:
-            for i in range(total):
-                scen = range(i * scenarios_per_shard, min((i + 1) * scenarios_per_shard, preds.num_scenarios))
-                data = _shard_message(preds, scen, metadata).SerializeToString()
-                info = tarfile.TarInfo(SHARD_NAME.format(index=i, total=total))
-                info.size, info.mtime, info.mode = len(data), mtime, 0o644
-                tar.addfile(info, io.BytesIO(data))
-                shards.append(info.name)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(out) as tmp, open(tmp, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=mtime) as gz, \
+            tarfile.open(fileobj=gz, mode="w", format=tarfile.PAX_FORMAT) as tar:
+        for i in range(total):
+            scen = range(i * scenarios_per_shard, min((i + 1) * scenarios_per_shard, preds.num_scenarios))
+            data = _shard_message(preds, scen, metadata).SerializeToString()
+            info = tarfile.TarInfo(SHARD_NAME.format(index=i, total=total))
+            info.size, info.mtime, info.mode = len(data), mtime, 0o644
+            tar.addfile(info, io.BytesIO(data))
+            shards.append(info.name)
     return ExportResult(
         path=out,
         kind=preds.kind,

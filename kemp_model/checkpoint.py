@@ -9,6 +9,7 @@ other than the expected one.
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from typing import Any
 import torch
 
 import kemp_data
+from kemp_data.io.atomic import write_bytes
 from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION
 from kemp_model.config import ModelConfig, TrainConfig, config_diff
 from kemp_model.model import ARCHITECTURE_VERSION, KempModel
@@ -55,11 +57,9 @@ def save_checkpoint(path: str | os.PathLike[str], *, model: KempModel, train_con
         "progress": dict(progress or {}),
         "torch_rng": torch.get_rng_state(),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
-    return path
+    buffer = io.BytesIO()  # serialised in memory, so that a failed write is an OSError naming the file
+    torch.save(data, buffer)
+    return write_bytes(path, buffer.getbuffer(), mkdir=True)
 
 
 def load_checkpoint(path: str | os.PathLike[str], *, expected_model: ModelConfig | None = None,

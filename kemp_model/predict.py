@@ -18,6 +18,7 @@ horizon, whichever points are written. kemp-score ignores it; kemp-viz marks the
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from kemp_data.io.atomic import atomic_path
 from kemp_model.checkpoint import CheckpointError, load_model
 from kemp_model.data import ShardDataset, ShardInfo, make_loader, read_shard_info
 from kemp_model.model import INPUT_COLUMNS, STEP_S, KempModel
@@ -214,51 +216,48 @@ def write_predictions(out: str | os.PathLike[str], stream: Iterator[tuple[dict, 
         raise FileExistsError(f"{out}: exists; pass overwrite (--overwrite) to replace it")
     pick = _points(info, womd_points)
     names = _track_names(folders) if info.dataset in ("av1", "av2") else None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
     writer = None
     samples = rows = modes = points = 0
-    try:
-        for batch, traj, scores in stream:
-            world = to_world(traj, batch)  # (B, K, T, 2)
-            if pick is not None:
-                world = world[:, :, pick]
-            b, k, t = world.shape[:3]
-            modes, points = k, t
-            flat = world.reshape(b * k, t, 2).astype(np.float32)
-            offsets = pa.array(np.arange(b * k + 1, dtype=np.int32) * t, pa.int32())
-            sid = np.repeat(np.asarray(batch["scenario_id"]).astype(str), k)
-            tid = np.repeat(batch["track_id"].astype(np.int64), k)
-            if names is None:
-                track = pa.array(tid, pa.int64())
-            else:
-                track = pa.array([names[(s, int(i))] for s, i in zip(sid, tid, strict=True)], pa.string())
-            cols = {
-                "scenario_id": pa.array(sid.tolist(), pa.string()),
-                "track_id": track,
-                "score": pa.array(scores.reshape(-1).astype(np.float32), pa.float32()),
-                "x": pa.ListArray.from_arrays(offsets, pa.array(flat[..., 0].reshape(-1), pa.float32())),
-                "y": pa.ListArray.from_arrays(offsets, pa.array(flat[..., 1].reshape(-1), pa.float32())),
-                "mode": pa.array(np.tile(np.arange(k, dtype=np.int8), b), pa.int8()),
-            }
-            table = pa.table(cols)
-            if keyframes is not None:
-                table = table.replace_schema_metadata({KEYFRAME_STEPS_KEY: json.dumps([int(s) for s in keyframes])})
-            if writer is None:
-                writer = pq.ParquetWriter(tmp, table.schema, compression="zstd")
-            writer.write_table(table)
-            samples += b
-            rows += b * k
+    with atomic_path(out, mkdir=True) as tmp:
+        try:
+            for batch, traj, scores in stream:
+                world = to_world(traj, batch)  # (B, K, T, 2)
+                if pick is not None:
+                    world = world[:, :, pick]
+                b, k, t = world.shape[:3]
+                modes, points = k, t
+                flat = world.reshape(b * k, t, 2).astype(np.float32)
+                offsets = pa.array(np.arange(b * k + 1, dtype=np.int32) * t, pa.int32())
+                sid = np.repeat(np.asarray(batch["scenario_id"]).astype(str), k)
+                tid = np.repeat(batch["track_id"].astype(np.int64), k)
+                if names is None:
+                    track = pa.array(tid, pa.int64())
+                else:
+                    track = pa.array([names[(s, int(i))] for s, i in zip(sid, tid, strict=True)], pa.string())
+                cols = {
+                    "scenario_id": pa.array(sid.tolist(), pa.string()),
+                    "track_id": track,
+                    "score": pa.array(scores.reshape(-1).astype(np.float32), pa.float32()),
+                    "x": pa.ListArray.from_arrays(offsets, pa.array(flat[..., 0].reshape(-1), pa.float32())),
+                    "y": pa.ListArray.from_arrays(offsets, pa.array(flat[..., 1].reshape(-1), pa.float32())),
+                    "mode": pa.array(np.tile(np.arange(k, dtype=np.int8), b), pa.int8()),
+                }
+                table = pa.table(cols)
+                if keyframes is not None:
+                    table = table.replace_schema_metadata({KEYFRAME_STEPS_KEY: json.dumps([int(s) for s in keyframes])})
+                if writer is None:
+                    writer = pq.ParquetWriter(tmp, table.schema, compression="zstd")
+                writer.write_table(table)
+                samples += b
+                rows += b * k
+        except BaseException:
+            if writer is not None:
+                with contextlib.suppress(Exception):
+                    writer.close()
+            raise
         if writer is None:
             raise ValueError(f"{', '.join(map(str, folders))}: no samples to predict")
         writer.close()
-        writer = None
-        os.replace(tmp, out)
-    finally:
-        if writer is not None:
-            writer.close()
-        if tmp.exists():
-            tmp.unlink()
     return PredictSummary(str(out), info.dataset, samples, rows, modes, points, time.perf_counter() - start)
 
 

@@ -14,9 +14,11 @@ scheduler state and the position in the epoch; the data order is a pure function
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -28,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from kemp_data.io.atomic import WriteError, atomic_path, write_failure_reason, write_text
 from kemp_model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from kemp_model.config import ModelConfig, TrainConfig
 from kemp_model.data import ShardDataset, ShardInfo, make_loader, read_shard_info
@@ -63,8 +66,19 @@ class _Log:
 
     def __call__(self, event: str, line: str | None = None, **fields: Any) -> None:
         record = {"event": event, "time": round(time.time(), 3), **fields}
-        with open(self.path, "a") as f:
-            f.write(json.dumps(record, allow_nan=False, default=float) + "\n")
+        data = (json.dumps(record, allow_nan=False, default=float) + "\n").encode()
+        try:
+            with open(self.path, "ab", buffering=0) as f:
+                end = f.seek(0, os.SEEK_END)
+                try:
+                    view = memoryview(data)
+                    while view:
+                        view = view[f.write(view):]
+                except OSError:
+                    f.truncate(end)  # no torn line: log.jsonl stays one JSON object per line
+                    raise
+        except OSError as exc:
+            raise WriteError(f"{self.path}: cannot write it: {write_failure_reason(exc)}", exc.errno) from None
         if self.echo is not None and line is not None:
             self.echo(line)
 
@@ -173,23 +187,42 @@ def model_config_for_shards(folders: Sequence[str | os.PathLike[str]], **fields:
     return ModelConfig.from_dict({**fields, "num_history": info.num_history, "num_future": info.num_future})
 
 
-def _prepare_run_dir(run_dir: Path, resume: bool) -> None:
+def _prepare_run_dir(run_dir: Path, resume: bool) -> bool:
+    """Check the run directory for a new run or a resume; → whether there is a checkpoint to resume from.
+
+    A resumed run whose first checkpoint was never written (killed, full disk) starts again from step 0 in
+    the same directory, with its config.json. Temporary files of a killed writer are removed.
+    """
     if resume:
-        if not (run_dir / LAST).is_file():
-            raise FileNotFoundError(f"{run_dir}: no {LAST} to resume from")
-        return
-    if (run_dir / LAST).exists():
-        raise FileExistsError(f"{run_dir}: already holds a run ({LAST}); resume it (--resume) or choose another "
-                              f"--out")
+        if not (run_dir / LAST).is_file() and not (run_dir / CONFIG).is_file():
+            raise FileNotFoundError(f"{run_dir}: no {LAST} to resume from (not a kemp-train run directory)")
+        for tmp in [*run_dir.glob(".*.tmp-*"), *run_dir.glob("checkpoints/.*.tmp-*")]:
+            tmp.unlink(missing_ok=True)
+        return (run_dir / LAST).is_file()
+    for held in (LAST, CONFIG):
+        if (run_dir / held).exists():
+            raise FileExistsError(f"{run_dir}: already holds a run ({held}); resume it (--resume) or choose "
+                                  f"another --out")
     if run_dir.exists() and any(run_dir.iterdir()):
         raise FileExistsError(f"{run_dir}: exists and is not empty; choose a new run directory")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise WriteError(f"{run_dir}: cannot create the run directory: {write_failure_reason(exc)}",
+                         exc.errno) from None
+    return False
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+def _link_last(run: Path, checkpoint: Path) -> None:
+    """Point run/last.pt at a complete checkpoint: a hard link renamed into place (a copy where the file
+    system has no hard links), so last.pt is always a whole checkpoint and costs no space."""
+    with atomic_path(run / LAST) as tmp:
+        try:
+            os.link(checkpoint, tmp)
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOTSUP, errno.EOPNOTSUPP):
+                raise
+            shutil.copyfile(checkpoint, tmp)
 
 
 def train(train_folders: Sequence[str | os.PathLike[str]], run_dir: str | os.PathLike[str],
@@ -213,7 +246,27 @@ def train(train_folders: Sequence[str | os.PathLike[str]], run_dir: str | os.Pat
             raise ValueError(f"validation shards are {vinfo.dataset} {vinfo.num_history}/{vinfo.num_future} steps, "
                              f"training shards {info.dataset} {info.num_history}/{info.num_future}")
     run = Path(run_dir)
-    _prepare_run_dir(run, resume)
+    has_checkpoint = _prepare_run_dir(run, resume)
+    try:
+        return _train(train_folders, run, mc, tc, info, val_folders, has_checkpoint, echo)
+    except WriteError as exc:
+        raise WriteError(f"{exc}; {_resume_hint(run)}", exc.errno) from exc
+
+
+def _resume_hint(run: Path) -> str:
+    """Where a run stopped by a write failure can go on from (the step of its last complete checkpoint)."""
+    if not (run / CONFIG).is_file():
+        return "nothing of the run was kept: make space and run the same command again"
+    try:
+        step = int(load_checkpoint(run / LAST)["progress"]["step"])
+    except (OSError, CheckpointError, KeyError, TypeError, ValueError):
+        return f"no checkpoint was completed: make space and run again with --resume to start {run} from step 0"
+    return f"make space and run again with --resume to continue {run} from step {step} (its last complete checkpoint)"
+
+
+def _train(train_folders: Sequence[str | os.PathLike[str]], run: Path, mc: ModelConfig, tc: TrainConfig,
+           info: ShardInfo, val_folders: Sequence[str | os.PathLike[str]], has_checkpoint: bool,
+           echo: Callable[[str], None] | None) -> TrainResult:
     device = resolve_device(tc.device)
 
     torch.manual_seed(tc.seed)
@@ -221,7 +274,7 @@ def train(train_folders: Sequence[str | os.PathLike[str]], run_dir: str | os.Pat
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.learning_rate)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=tc.lr_halving_steps, gamma=0.5)
     step = epoch = batch_in_epoch = 0
-    if resume:
+    if has_checkpoint:
         # On the CPU: the RNG state must be a CPU tensor; the weights and the optimizer state are copied onto
         # the model's device by load_state_dict.
         ckpt = load_checkpoint(run / LAST, expected_model=mc, expected_train=tc, map_location="cpu")
@@ -233,12 +286,12 @@ def train(train_folders: Sequence[str | os.PathLike[str]], run_dir: str | os.Pat
         torch.set_rng_state(ckpt["torch_rng"])
         step, epoch, batch_in_epoch = (int(ckpt["progress"][k]) for k in ("step", "epoch", "batch_in_epoch"))
     else:
-        _write_json(run / CONFIG, {
+        write_text(run / CONFIG, json.dumps({
             "model": mc.to_dict(), "training": tc.to_dict(), "train_shards": [str(f) for f in train_folders],
             "val_shards": [str(f) for f in val_folders], "dataset": info.dataset,
-            "shard_schema_version": info.schema_version, "num_parameters": model.num_parameters()})
+            "shard_schema_version": info.schema_version, "num_parameters": model.num_parameters()}, indent=2) + "\n")
     log = _Log(run, echo)
-    log("start", f"{'resuming' if resume else 'training'} {mc.variant} (k = {mc.num_keyframes}, "
+    log("start", f"{'resuming' if has_checkpoint else 'training'} {mc.variant} (k = {mc.num_keyframes}, "
         f"{model.num_parameters():,} parameters) on {info.num_samples} {info.dataset} samples, {device}, "
         f"step {step} of {tc.max_steps}", step=step, device=str(device), variant=mc.variant,
         num_keyframes=mc.num_keyframes, num_parameters=model.num_parameters(), samples=info.num_samples)
@@ -250,9 +303,7 @@ def train(train_folders: Sequence[str | os.PathLike[str]], run_dir: str | os.Pat
         path = save_checkpoint(run / "checkpoints" / f"step-{step:08d}.pt", model=model, train_config=tc,
                                dataset=info.dataset, optimizer=optimizer, scheduler=scheduler,
                                progress=progress())
-        tmp = run / f".{LAST}.tmp"
-        tmp.write_bytes(path.read_bytes())
-        os.replace(tmp, run / LAST)
+        _link_last(run, path)
         log("checkpoint", None, step=step, path=str(path))
         return path
 

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from kemp_data.io.atomic import atomic_path
 from kemp_data.scene import ObjectType
 from kemp_viz import VizError, style
 from kemp_viz.predictions import ScenarioPredictions
@@ -406,14 +407,8 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], fmt: str | None = Non
     fmt = (fmt or path.suffix.lstrip(".")).lower()
     if fmt not in FORMATS:
         raise VizError(f"{path}: unknown picture format {fmt!r}; use .png or .svg (or --format png|svg)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-    try:
-        with matplotlib.rc_context({"svg.hashsalt": "kemp-viz", "svg.fonttype": "none"}):
-            fig.savefig(tmp, format=fmt, dpi=fig.dpi, facecolor=fig.get_facecolor(), metadata=metadata)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(path, mkdir=True) as tmp, \
+            matplotlib.rc_context({"svg.hashsalt": "kemp-viz", "svg.fonttype": "none"}):
+        fig.savefig(tmp, format=fmt, dpi=fig.dpi, facecolor=fig.get_facecolor(), metadata=metadata)
     return path

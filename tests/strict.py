@@ -8,8 +8,12 @@ these helpers: a broken import of kemp's own code fails everywhere.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
 from types import ModuleType
 from typing import NoReturn
 
@@ -30,3 +34,27 @@ def require_module(name: str, reason: str | None = None) -> ModuleType:
         return importlib.import_module(name)
     except ImportError as exc:
         skip_or_fail(f"{reason or name + ' is not installed'} ({exc})")
+
+
+@contextlib.contextmanager
+def small_disk(path: Path, size: str, *, options: str = "") -> Iterator[Path]:
+    """A real tmpfs of `size` (e.g. "64k") mounted at `path` for the block: the tests run as root, as CI does;
+    elsewhere a test of a full or read-only disk skips (fails in CI)."""
+    path.mkdir(parents=True, exist_ok=True)
+    opts = f"size={size}" + (f",{options}" if options else "")
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(path)], capture_output=True,
+                      check=False).returncode != 0:
+        skip_or_fail("cannot mount a small tmpfs here (needs root)")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True, check=False)
+
+
+def fill(disk: Path) -> None:
+    """Fill a disk to its last byte (a file `filler`), so that the next write fails with ENOSPC."""
+    with open(disk / "filler", "wb", buffering=0) as f:
+        for block in (1 << 16, 1 << 12, 1):
+            with contextlib.suppress(OSError):
+                while f.write(b"\0" * block):
+                    pass

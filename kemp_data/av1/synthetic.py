@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from kemp_data.av1.vector_map import CITY_IDS, LaneSegment, write_vector_map
+from kemp_data.io.atomic import write_text
 
 AV_TRACK = "00000000-0000-0000-0000-000000000000"
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
@@ -40,10 +41,7 @@ def write_sequence_csv(path: str | os.PathLike[str], rows: CsvRows) -> Path:
     lines += [f"{t!r},{tid},{ot},{x!r},{y!r},{rows.city}" for t, tid, ot, x, y in
               zip(rows.timestamp.tolist(), rows.track_id, rows.object_type, rows.x.tolist(), rows.y.tolist(),
                   strict=True)]
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, "\n".join(lines) + "\n")
 
 
 def track_uuid(n: int) -> str:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kemp_data.io.atomic import write_text
 from kemp_data.polylines import densify
 from kemp_data.scene import LaneFlag, MapFeatures, MapKind, PolylineType, Ragged
 from kemp_data.spatial import GridIndex
@@ -339,7 +340,4 @@ def write_vector_map(path: str | os.PathLike[str], lanes: Sequence[LaneSegment])
         way_lines.append(" </way>")
     text = "\n".join(['<?xml version="1.0" encoding="UTF-8"?>', "<ArgoverseVectorMap>", *node_lines, *way_lines,
                       "</ArgoverseVectorMap>", ""])
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, text)

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from kemp_data.io.atomic import write_text
 from kemp_data.polylines import densify, resample_arc
 from kemp_data.scene import LaneFlag, MapFeatures, MapKind, PolylineType, Ragged
 
@@ -288,7 +289,4 @@ def write_map_json(path: str | os.PathLike[str], lane_segments: Sequence[Mapping
         "pedestrian_crossings": {str(i): {"edge1": _pts_json(e1), "edge2": _pts_json(e2), "id": int(i)}
                                  for i, e1, e2 in pedestrian_crossings},
     }
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data))
-    os.replace(tmp, path)
-    return path
+    return write_text(path, json.dumps(data))

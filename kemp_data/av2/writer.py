@@ -16,6 +16,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from kemp_data.io.atomic import atomic_path
+
 
 @dataclass(frozen=True, eq=False)
 class TrackRows:
@@ -69,8 +71,6 @@ def scenario_table(scenario_id: str, tracks: Sequence[TrackRows], *, focal_track
 
 def write_scenario_parquet(path: str | os.PathLike[str], table: pa.Table) -> Path:
     """Write a scenario table atomically (temporary name, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
-    return path
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+    return Path(path)

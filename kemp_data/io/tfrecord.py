@@ -16,6 +16,7 @@ from typing import BinaryIO
 
 import google_crc32c
 
+from kemp_data.io.atomic import atomic_path
 from kemp_data.io.crc import crc32c_combine
 from kemp_data.io.fs import as_input, input_size, open_input
 
@@ -266,17 +267,11 @@ def write_tfrecord(path: str | os.PathLike[str], payloads: Iterable[bytes], *, o
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     n = 0
-    try:
-        with open(tmp, "wb") as f:
-            for payload in payloads:
-                f.write(encode_record(payload))
-                n += 1
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        for payload in payloads:
+            f.write(encode_record(payload))
+            n += 1
     return n
 
 

@@ -11,7 +11,6 @@ folder. The manifests of derived folders keep the conversion's settings and sour
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
 import shutil
@@ -27,6 +26,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data import __version__
+from kemp_data.io.atomic import write_failure_reason
 from kemp_data.scene import ObjectType
 from kemp_data.shards.manifest import (
     EXTENSION,
@@ -145,13 +145,7 @@ def scenario_ids(folder: str | os.PathLike[str], *, verify_files: bool = True) -
 
 
 def _write_error(path: Path, exc: OSError) -> ShardError:
-    reason = exc.strerror or str(exc)
-    text = str(exc).lower()
-    if exc.errno in (errno.ENOSPC, errno.EDQUOT) or "no space left" in text:
-        reason = "no space left on the output device"
-    elif exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-        reason = "output is not writable"
-    return ShardError(f"{path}: cannot write it: {reason}; nothing was written")
+    return ShardError(f"{path}: cannot write it: {write_failure_reason(exc)}; nothing was written")
 
 
 def _inside(a: Path, b: Path) -> bool:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kemp_data.io.atomic import atomic_path
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.argoverse.metrics import Forecasts
 from kemp_metrics.errors import PredictionError
@@ -393,17 +394,9 @@ def read_argoverse_predictions(path: str | os.PathLike[str], dataset: Dataset) -
 # Writers
 # ------------------------------------------------------------------------------------------------
 def _atomic_write(path: Path, write) -> Path:  # noqa: ANN001 - write(tmp_path)
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with atomic_path(path, mkdir=True) as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return Path(path)
 
 
 def _mode_rows(preds: ArgoversePredictions) -> tuple[np.ndarray, np.ndarray]:

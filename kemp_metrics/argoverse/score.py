@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kemp_data.io.atomic import atomic_path, write_text
 from kemp_metrics.argoverse.config import Dataset, ForecastingConfig
 from kemp_metrics.argoverse.ground_truth import Task, iter_argoverse_ground_truth
 from kemp_metrics.argoverse.metrics import (
@@ -267,24 +268,12 @@ def format_table(result: ArgoverseScoreResult | ForecastingMetrics | MultiWorldM
 
 
 def write_json(result: ArgoverseScoreResult, path: str | os.PathLike[str]) -> Path:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_text(path, json.dumps(result.to_dict(), indent=2) + "\n")
 
 
 def write_per_agent(result: ArgoverseScoreResult, path: str | os.PathLike[str]) -> Path:
     import pyarrow.parquet as pq
 
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(result.per_agent_table(), tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return Path(path)

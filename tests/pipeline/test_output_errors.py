@@ -3,6 +3,7 @@ marked complete (no manifest; a previous complete folder left as it was)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -12,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from strict import skip_or_fail
+from strict import small_disk
 
 from kemp_data.pipeline import ConversionError
 from kemp_data.shards.manifest import crc32c_file
@@ -70,15 +71,8 @@ def test_file_size_limit(tmp_path: Path, workers: str) -> None:
 def tiny_disk(tmp_path: Path) -> Iterator[Path]:
     """A 600 kB tmpfs (root only; skipped where mounting is not allowed): one conversion of the fixtures
     fits, two do not."""
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)], capture_output=True,
-                      check=False).returncode != 0:
-        skip_or_fail("cannot mount a small tmpfs here (needs root); the file-size-limit test covers the write path")
-    try:
+    with small_disk(tmp_path / "tiny", "600k") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
 
 
 def test_full_disk_leaves_the_previous_output_intact(tiny_disk: Path) -> None:
@@ -103,23 +97,17 @@ def test_full_disk_fresh_folder(tiny_disk: Path) -> None:
 
 def test_read_only_output(tmp_path: Path) -> None:
     ro = tmp_path / "ro"
-    ro.mkdir()
-    if os.geteuid() == 0:  # root ignores permission bits: a read-only mount instead
-        if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)], capture_output=True,
-                          check=False).returncode != 0:
-            skip_or_fail("running as root without mount permission: cannot make an unwritable folder")
-    else:
-        ro.chmod(0o555)
-    try:
+    with contextlib.ExitStack() as stack:
+        if os.geteuid() == 0:  # root ignores permission bits: a read-only mount instead
+            stack.enter_context(small_disk(ro, "64k", options="ro"))
+        else:
+            ro.mkdir()
+            ro.chmod(0o555)
+            stack.callback(ro.chmod, 0o755)
         line = _one_line_error(_cli(ro / "out"))
         assert str(ro / "out") in line and ("cannot create the output folder" in line or "not writable" in line)
         with pytest.raises(ConversionError, match="cannot create the output folder|not writable"):
             convert_womd([FIXTURES], ro / "out")
-    finally:
-        if os.geteuid() == 0:
-            subprocess.run(["umount", str(ro)], check=False)
-        else:
-            ro.chmod(0o755)
 
 
 def test_output_is_a_file(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from strict import small_disk
 
 from kemp_data.shards import folder as F
 from kemp_data.shards.manifest import MANIFEST, ShardError, read_manifest
@@ -295,21 +296,14 @@ def test_version_1_is_refused_with_the_upgrade_command(v1_copy: Path, tmp_path: 
 
 def test_full_disk_leaves_no_folder(folders: dict[str, Path], tmp_path: Path) -> None:
     """A real tmpfs too small for the merged folder: one line naming the file, nothing left on it."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
     size = sum(p.stat().st_size for p in folders["both-parquet"].rglob("*") if p.is_file())
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size // 2}", "tmpfs", str(mnt)],
-                      capture_output=True).returncode != 0:
-        pytest.fail("cannot mount a small tmpfs (the tests run as root, as CI does)")
-    try:
+    with small_disk(tmp_path / "disk", str(size // 2)) as mnt:
         line = one_error(cli("merge", folders["file0-parquet"], folders["file1-parquet"], "-o", mnt / "m",
                              check=False))
         assert line == f"error: {mnt / 'm'}: cannot write it: no space left on the output device; nothing was written"
         assert list(mnt.iterdir()) == []
         line = one_error(cli("filter", folders["both-arrow"], "-o", mnt / "f", "--type", "vehicle", check=False))
         assert "no space left" in line and list(mnt.iterdir()) == []
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
 
 
 def test_tables_read_back_with_pyarrow_after_filtering(folders: dict[str, Path], tmp_path: Path) -> None:
