@@ -3,10 +3,23 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import sys
 from collections.abc import Callable, Iterator
 
 import click
+
+
+# Remote file systems log each retry and failure with a traceback; kemp says the failure in one line that
+# names the URL (kemp_data.io.fs.RemoteError), so their records are not shown on the command line.
+QUIET_LOGGERS = ("gcsfs", "fsspec", "s3fs", "aiobotocore", "botocore", "adlfs", "google.auth", "urllib3")
+
+
+def quiet_library_loggers() -> None:
+    for name in QUIET_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(h, logging.NullHandler) for h in logger.handlers):
+            logger.addHandler(logging.NullHandler())  # keeps Python's last-resort handler from printing them
 
 
 @contextlib.contextmanager
@@ -14,6 +27,7 @@ def fail_on_error() -> Iterator[None]:
     """Turn the library's errors into one line on stderr and exit code 1 (2 is click's usage error)."""
     from google.protobuf.message import DecodeError
 
+    quiet_library_loggers()
     try:
         yield
     except (ValueError, OSError, RuntimeError, DecodeError) as exc:

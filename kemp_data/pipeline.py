@@ -38,7 +38,16 @@ from typing import Any, Protocol
 
 from kemp_data import __version__
 from kemp_data.io.atomic import write_failure_reason
-from kemp_data.io.fs import as_input, expand_url, input_crc32c, input_identity, input_size, input_version, is_url
+from kemp_data.io.fs import (
+    RemoteError,
+    as_input,
+    expand_url,
+    input_crc32c,
+    input_identity,
+    input_size,
+    input_version,
+    is_url,
+)
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import MANIFEST, SAMPLES_DIR, TRACKS_DIR, crc32c_file, samples_file, tracks_file
@@ -368,6 +377,8 @@ def _writing(path: Path) -> Iterator[None]:
     """Turn OSErrors raised while writing `path` into a ConversionError naming it (read errors keep theirs)."""
     try:
         yield
+    except RemoteError:
+        raise  # a URL input could not be read: its message names it
     except OSError as exc:
         if exc.filename is not None and not str(exc.filename).startswith(str(path.parent)):
             raise  # an input file could not be read: its own message names it

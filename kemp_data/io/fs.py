@@ -4,16 +4,73 @@ Local paths stay `pathlib.Path`s; a URL stays a string (a `Path` would fold its 
 need fsspec and the protocol's own package (gcsfs, s3fs, ...), imported only when a URL is given; the
 credentials are the protocol's usual ones (environment, config files, instance metadata). Output folders are
 always local or shared POSIX file systems: the pipeline's atomic renames, lock and resume rely on them.
+
+Every failure of a remote file system (no network, refused connection, denied credentials, after the
+protocol's own retries) is one :class:`RemoteError` naming the URL and the cause; a missing file is a
+``FileNotFoundError`` naming the URL.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, TypeVar
+
+T = TypeVar("T")
 
 InputPath = Path | str  # a local path, or a URL
+
+
+class RemoteError(OSError):
+    """A URL could not be read: ``str()`` is one line naming it and the cause."""
+
+
+def _cause(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _remote(url: str, call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """Run one call of a remote file system, its failures said as one line naming the URL."""
+    try:
+        return call(*args, **kwargs)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{url}: no such file or folder") from None
+    except PermissionError as exc:
+        raise RemoteError(f"{url}: access denied ({_cause(exc)})") from None
+    except RemoteError:
+        raise
+    except Exception as exc:  # aiohttp, botocore, google.auth, ...: each protocol has its own errors
+        raise RemoteError(f"{url}: cannot read it ({_cause(exc)})") from None
+
+
+class _RemoteFile:
+    """A remote file object whose read and seek failures name the URL (a network lost mid-file)."""
+
+    def __init__(self, url: str, f: BinaryIO) -> None:
+        self._url, self._f = url, f
+
+    def read(self, n: int = -1) -> bytes:
+        return _remote(self._url, self._f.read, n)
+
+    def readinto(self, b: Any) -> int:
+        return _remote(self._url, self._f.readinto, b)
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return _remote(self._url, self._f.seek, offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> _RemoteFile:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def is_url(path: str | os.PathLike[str]) -> bool:
@@ -43,20 +100,14 @@ def open_input(path: InputPath) -> BinaryIO:
     if not is_url(path):
         return open(path, "rb")
     fs, p = _fs(str(path))
-    try:
-        return fs.open(p, "rb", block_size=4 << 20)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
+    return _RemoteFile(str(path), _remote(str(path), fs.open, p, "rb", block_size=4 << 20))  # type: ignore[return-value]
 
 
 def input_size(path: InputPath) -> int:
     if not is_url(path):
         return os.path.getsize(path)
     fs, p = _fs(str(path))
-    try:
-        return int(fs.size(p))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
+    return int(_remote(str(path), fs.size, p))
 
 
 def input_identity(path: InputPath) -> str:
@@ -74,15 +125,13 @@ def expand_url(url: str, patterns: Sequence[str]) -> list[str]:
         return q if "://" in q else f"{protocol}://{q.lstrip('/') if protocol != 'file' else q}"
 
     if any(c in p for c in "*?["):
-        found = sorted(fs.glob(p))
-    elif fs.isdir(p):
-        found = sorted({f for pat in patterns for f in fs.glob(f"{p.rstrip('/')}/{pat}")})
+        found = sorted(_remote(url, fs.glob, p))
+    elif _remote(url, fs.info, p).get("type") == "directory":  # one request (isdir + isfile would retry twice)
+        found = sorted({f for pat in patterns for f in _remote(url, fs.glob, f"{p.rstrip('/')}/{pat}")})
         if not found:
             raise FileNotFoundError(f"{url}: no input files matching {', '.join(patterns)}")
-    elif fs.isfile(p):
-        found = [p]
     else:
-        raise FileNotFoundError(f"{url}: no such file or folder")
+        found = [p]
     return [unstrip(f) for f in found if not f.rsplit("/", 1)[-1].startswith(".")]
 
 
@@ -92,7 +141,7 @@ def input_version(path: InputPath) -> str | None:
     if not is_url(path):
         return str(os.stat(path).st_mtime_ns)
     fs, p = _fs(str(path))
-    info = fs.info(p)
+    info = _remote(str(path), fs.info, p)
     for key in ("mtime", "updated", "LastModified", "last_modified", "ETag", "etag", "generation", "md5Hash"):
         if info.get(key) not in (None, ""):
             return f"{key}={info[key]}"

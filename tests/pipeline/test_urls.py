@@ -4,11 +4,16 @@ their packages installed): the same shards as local paths."""
 from __future__ import annotations
 
 import json
+import os
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from strict import require_module
 
+from kemp_data.io.fs import RemoteError
 from kemp_data.pipeline import ConversionError
 from kemp_data.womd import convert_womd
 
@@ -82,3 +87,72 @@ def test_argoverse_urls_are_refused_clearly(tmp_path: Path) -> None:
     (tmp_path / "val").mkdir()
     with pytest.raises(ConversionError, match="URL inputs are read for WOMD TFRecords"):
         convert_av2([f"file://{FIXTURES}/synthetic.tfrecord-00000-of-00002"], tmp_path / "o")
+
+
+class _FlakyFile:
+    """A remote file that loses the network after `ok` bytes."""
+
+    def __init__(self, f, ok: int) -> None:  # noqa: ANN001
+        self._f, self._left = f, ok
+
+    def read(self, n: int = -1) -> bytes:
+        if self._left <= 0:
+            raise ConnectionResetError(104, "Connection reset by peer")
+        data = self._f.read(n if n >= 0 else self._left)[: self._left]
+        self._left -= len(data)
+        return data
+
+    def seek(self, *args: int) -> int:
+        return self._f.seek(*args)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def test_network_lost_mid_file_names_the_url(tmp_path: Path) -> None:
+    """A connection reset while a remote file is read: one line naming the URL and the cause."""
+    from fsspec.implementations.memory import MemoryFileSystem
+
+    class Flaky(MemoryFileSystem):
+        protocol = ("kemp-flaky",)
+        store: dict = {}
+        pseudo_dirs = [""]
+
+        @classmethod
+        def _strip_protocol(cls, path: str) -> str:
+            return super()._strip_protocol(path.removeprefix("kemp-flaky://"))
+
+        def _open(self, path: str, mode: str = "rb", **kwargs):  # noqa: ANN003, ANN202
+            return _FlakyFile(super()._open(path, mode, **kwargs), ok=1000)
+
+    fsspec.register_implementation("kemp-flaky", Flaky, clobber=True)
+    fs = Flaky()
+    name = sorted(FIXTURES.glob("*.tfrecord-*"))[0]
+    fs.pipe(f"/b/{name.name}", name.read_bytes())
+    url = f"kemp-flaky://b/{name.name}"
+    with pytest.raises(RemoteError) as err:
+        convert_womd([url], tmp_path / "o")
+    assert str(err.value) == f"{url}: cannot read it (ConnectionResetError: [Errno 104] Connection reset by peer)"
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_gs_without_network_is_one_line(tmp_path: Path) -> None:
+    """gs:// with its endpoint unreachable (a port that refuses connections, what a machine without network
+    gets): after gcsfs's own retries, one line naming the URL and the cause; no traceback, no log records."""
+    require_module("gcsfs", "the gs:// test needs gcsfs (test extra)")
+    with socket.socket() as closed:  # bound, never listening: connections to it are refused
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+        env = {**os.environ, "STORAGE_EMULATOR_HOST": f"http://127.0.0.1:{port}", "FSSPEC_GCS_TOKEN": "anon"}
+        url = "gs://waymo_open_dataset_motion_v_1_2_0/uncompressed/scenario/validation/"
+        proc = subprocess.run([str(Path(sys.executable).parent / "kemp-preprocess"), "womd", url, "--out",
+                               str(tmp_path / "o")], capture_output=True, text=True, env=env, timeout=300, check=False)
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == (f"error: {url}: cannot read it (ClientConnectorError: Cannot connect to host "
+                                   f"127.0.0.1:{port} ssl:default [Connect call failed ('127.0.0.1', {port})])"), \
+        proc.stderr
+    assert not (tmp_path / "o").exists()
