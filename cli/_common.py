@@ -9,7 +9,6 @@ from collections.abc import Callable, Iterator
 
 import click
 
-
 # Remote file systems log each retry and failure with a traceback; kemp says the failure in one line that
 # names the URL (kemp_data.io.fs.RemoteError), so their records are not shown on the command line.
 QUIET_LOGGERS = ("gcsfs", "fsspec", "s3fs", "aiobotocore", "botocore", "adlfs", "google.auth", "urllib3")

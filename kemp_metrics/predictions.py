@@ -25,6 +25,7 @@ from typing import Literal
 
 import numpy as np
 
+from kemp_data.io.sniff import sniff
 from kemp_metrics.errors import GroundTruthError, PredictionError
 
 __all__ = [
@@ -456,10 +457,12 @@ def read_predictions(path: str | os.PathLike[str]) -> PredictionSet:
         return read_predictions_parquet(path)
     if not path.is_file():
         raise PredictionError(f"{path}: no such predictions file")
-    with open(path, "rb") as f:
-        head = f.read(512)
-    if head[:4] == b"PAR1":
+    found = sniff(path)
+    if found.kind == "parquet":
         return read_predictions_parquet(path)
+    if found.kind not in ("gzip", "tar", "binary") or path.suffix == ".parquet":  # binary: a serialized message
+        raise PredictionError(f"{path}: {found.what}; kemp-score reads a Parquet file or folder, a .tar.gz "
+                              f"submission archive or a serialized MotionChallengeSubmission (docs/scoring.md)")
     from kemp_metrics.submission import read_submission
 
     return read_submission(path)

@@ -156,6 +156,8 @@ def read_submission(path: str | os.PathLike[str]) -> PredictionSet:
     codes, objects, scores, blobs, where_rows = [], [], [], [], []
     joint_units: list[tuple[int, tuple[int, int], list[float], list[tuple[bytes, bytes]]]] = []
     for label, data in _payloads(path):
+        if not data:  # an empty message parses: it would be reported as "submission_type is 0"
+            raise PredictionError(f"{label}: empty (0 bytes), not a serialized MotionChallengeSubmission")
         try:
             msg = sub_class.FromString(data)
         except DecodeError as exc:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kemp_data.io.sniff import sniff
 from kemp_viz import VizError
 from kemp_viz.scene_view import SceneView
 
@@ -82,10 +83,15 @@ def _files(path: Path) -> list[Path]:
         files = sorted(p for p in path.glob("*.parquet") if p.is_file() and not p.name.startswith("."))
         if not files:
             raise VizError(f"{path}: folder holds no *.parquet predictions")
-        return files
-    if not path.is_file():
+    elif not path.is_file():
         raise VizError(f"{path}: no such predictions file")
-    return [path]
+    else:
+        files = [path]
+    for f in files:
+        found = sniff(f)
+        if found.kind != "parquet":
+            raise VizError(f"{f}: {found.what}, not a Parquet predictions file (docs/scoring.md)")
+    return files
 
 
 def read_keyframe_steps(path: str | os.PathLike[str]) -> tuple[int, ...] | None:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from kemp_data.io.atomic import atomic_path
+from kemp_data.io.sniff import sniff
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.argoverse.metrics import Forecasts
 from kemp_metrics.errors import PredictionError
@@ -372,13 +373,12 @@ def read_argoverse_predictions(path: str | os.PathLike[str], dataset: Dataset) -
     path = Path(path)
     if not path.is_file():
         raise PredictionError(f"{path}: no such predictions file")
-    with open(path, "rb") as f:
-        head = f.read(8)
-    if head.startswith(b"\x89HDF"):
+    found = sniff(path)
+    if found.kind == "hdf5":
         raise PredictionError(f"{path}: an HDF5 file (the AV1 competition h5); scoring reads the project's Parquet "
                               f"form (kemp_metrics.argoverse.predictions)")
-    if head[:4] != b"PAR1":
-        raise PredictionError(f"{path}: not a Parquet file")
+    if found.kind != "parquet":
+        raise PredictionError(f"{path}: {found.what}, not a Parquet predictions file (docs/scoring.md)")
     try:
         names = pq.ParquetFile(path).schema_arrow.names
     except (pa.ArrowException, OSError) as exc:

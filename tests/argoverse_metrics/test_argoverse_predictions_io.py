@@ -229,8 +229,12 @@ def test_formats_told_apart(tmp_path: Path) -> None:
     with pytest.raises(PredictionError, match="an HDF5 file"):
         read_argoverse_predictions(tmp_path / "x.h5", "av1")
     (tmp_path / "x.txt").write_text("scenario_id,track_id\n")
-    with pytest.raises(PredictionError, match="not a Parquet file"):
+    with pytest.raises(PredictionError, match="x.txt: a text file beginning 'scenario_id,track_id', not a Parquet "
+                                              "predictions file"):
         read_argoverse_predictions(tmp_path / "x.txt", "av1")
+    (tmp_path / "x.parquet").write_bytes(b"")
+    with pytest.raises(PredictionError, match=r"x.parquet: named .parquet but empty \(0 bytes\), not a Parquet"):
+        read_argoverse_predictions(tmp_path / "x.parquet", "av2")
     with pytest.raises(PredictionError, match="no such predictions file"):
         read_argoverse_predictions(tmp_path / "absent.parquet", "av1")
 

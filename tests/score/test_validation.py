@@ -191,6 +191,36 @@ def test_bad_ground_truth_paths(base, tmp_path):
     assert "junk.tfrecord" in _cli_error([path, "-g", tmp_path / "junk.tfrecord"])
 
 
+@pytest.mark.parametrize(("name", "data", "what"), [
+    ("preds.parquet", b"", "named .parquet but empty (0 bytes)"),
+    ("preds.parquet", b"scenario_id,track_id,x,y\nabc,1,2,3\n",
+     "named .parquet but a text file beginning 'scenario_id,track_id,x,y'"),
+    ("preds.tar.gz", b"", "named .tar.gz but empty (0 bytes)"),
+    ("preds.csv", b"scenario_id,track_id\n", "a text file beginning 'scenario_id,track_id'"),
+    ("preds.parquet", b"\x1f\x8b\x08\x00", "named .parquet but a gzip file"),
+])
+def test_wrong_kind_of_file_says_what_it_is(synthetic_raw, tmp_path, name, data, what):
+    path = tmp_path / name
+    path.write_bytes(data)
+    expected = (f"{path}: {what}; kemp-score reads a Parquet file or folder, a .tar.gz submission archive or a "
+                "serialized MotionChallengeSubmission (docs/scoring.md)")
+    with pytest.raises(PredictionError) as err:
+        read_predictions(path)
+    assert str(err.value) == expected
+    assert _cli_error([path, "-g", synthetic_raw[0]]) == f"error: {expected}"
+
+
+def test_empty_member_of_an_archive(synthetic_raw, tmp_path):
+    import tarfile
+
+    (tmp_path / "shard.bin").write_bytes(b"")
+    with tarfile.open(tmp_path / "sub.tar.gz", "w:gz") as tar:
+        tar.add(tmp_path / "shard.bin", arcname="shard.bin")
+    with pytest.raises(PredictionError, match=r"sub.tar.gz:shard.bin: empty \(0 bytes\), not a serialized "
+                                              r"MotionChallengeSubmission$"):
+        read_predictions(tmp_path / "sub.tar.gz")
+
+
 def test_not_a_predictions_file(synthetic_raw, tmp_path):
     junk = tmp_path / "preds.bin"
     junk.write_bytes(b"\xff\xff\xff\xff not protobuf")

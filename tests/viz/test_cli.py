@@ -60,13 +60,20 @@ def test_single_grid_svg_and_options(tmp_path: Path, viz_shards: Path) -> None:
 
 
 @pytest.mark.parametrize("case", ["missing-id", "unreadable", "no-source", "mismatch", "bad-format", "bad-keyframes",
-                                  "too-many-pixels"])
+                                  "too-many-pixels", "empty-predictions", "csv-predictions"])
 def test_errors_are_one_line(tmp_path: Path, case: str) -> None:
     bad = tmp_path / "garbage.tfrecord"
     bad.write_bytes(b"this is not a tfrecord at all" * 10)
     preds = tmp_path / "p.parquet"
     fake_predictions(preds, load_scene_views(FIXTURES, ["synth00000000002"]))
+    (tmp_path / "empty.parquet").write_bytes(b"")
+    (tmp_path / "csv.parquet").write_text("scenario_id,track_id,score,x,y\n")
     args, expect = {
+        "empty-predictions": ([FIXTURES, "--predictions", tmp_path / "empty.parquet"],
+                              [f"{tmp_path / 'empty.parquet'}: named .parquet but empty (0 bytes), not a Parquet "
+                               "predictions file"]),
+        "csv-predictions": ([FIXTURES, "--predictions", tmp_path / "csv.parquet"],
+                            [f"{tmp_path / 'csv.parquet'}: named .parquet but a text file beginning 'scenario_id,"]),
         "missing-id": ([FIXTURES, "--scenario-id", "nope"], [str(FIXTURES), "no scenario 'nope'", "synth00000000001"]),
         "unreadable": ([bad], [str(bad)]),
         "no-source": ([tmp_path / "absent"], [str(tmp_path / "absent"), "no such file"]),
