@@ -118,6 +118,7 @@ class SourceResult:
     inputs: list[InputFile] = field(default_factory=list)
     span: tuple[int, int] | None = None  # the byte range of `path` the shard holds, when files are cut
     version: str | None = None  # of `path` when it was read (single-input shards; done-files only)
+    skips: list[list[Any]] = field(default_factory=list)  # [input, byte offset or None, why] of skipped records
 
     def input_files(self) -> list[InputFile]:
         """Every input of the shard, with what was recorded of it."""
@@ -191,7 +192,16 @@ class ConversionSummary:
             lines.append(f"  redone: {len(self.changed_inputs)} input(s) changed since the interrupted run "
                          f"(CRC-32C of their bytes; ETag or modification time for URLs): {shown}")
         if self.skipped_records:
-            lines.append(f"  skipped {self.skipped_records} corrupt record(s) (--skip-corrupt)")
+            skips = [k for s in self.sources for k in s.skips]
+            lines.append(f"  skipped {self.skipped_records} corrupt record(s) (--skip-corrupt; each listed in "
+                         f"{Path(self.out_dir) / MANIFEST} under its shard's \"skipped\"):")
+            lines += [f"    {_where(path, offset)}: {why}" for path, offset, why in skips[:MAX_SKIPS_SHOWN]]
+            if len(skips) > MAX_SKIPS_SHOWN:
+                lines.append(f"    ... and {len(skips) - MAX_SKIPS_SHOWN} more")
+        empty = [s.path for s in self.sources for s in (s.inputs or [s]) if s.records == 0 and not s.skipped_records]
+        if empty:
+            shown = ", ".join(map(str, empty[:5])) + (", ..." if len(empty) > 5 else "")
+            lines.append(f"  note: {len(empty)} input file(s) held no record at all (empty files?): {shown}")
         other = sorted({s.payload_format for s in self.sources if s.payload_format not in ("", "Scenario")})
         for fmt in other:
             n = sum(1 for s in self.sources if s.payload_format == fmt)
@@ -199,6 +209,13 @@ class ConversionSummary:
         if self.skipped_targets:
             lines.append(f"  skipped {self.skipped_targets} target(s) not valid at the current step")
         return "\n".join(lines)
+
+
+MAX_SKIPS_SHOWN = 10
+
+
+def _where(path: str, offset: int | None) -> str:
+    return f"{path}" if offset is None else f"{path}: byte {offset:,}"
 
 
 def expand_inputs(inputs: Sequence[str | os.PathLike[str]], patterns: Sequence[str]) -> list[Path]:
@@ -386,7 +403,7 @@ def _writing(path: Path) -> Iterator[None]:
 
 
 def _finish(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, samples: int,
-            skipped_targets: int) -> SourceResult:
+            skipped_targets: int, skips: list[list[Any]]) -> SourceResult:
     staging = Path(job.staging)
     first = inputs[0]
     result = SourceResult(
@@ -397,7 +414,7 @@ def _finish(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, 
         tracks_file=task.tracks, tracks_bytes=(staging / task.tracks).stat().st_size,
         tracks_crc32c=crc32c_file(staging / task.tracks), payload_format=first.payload_format,
         inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
-        version=first.version if len(inputs) == 1 else None,
+        version=first.version if len(inputs) == 1 else None, skips=skips,
     )
     if not _driver_alive():  # the driver was killed: this shard must not count as done in a folder nobody holds
         os._exit(70)
@@ -416,6 +433,7 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
     scenarios = samples = skipped_targets = 0
     done_bytes = 0
     inputs: list[InputFile] = []
+    skips: list[list[Any]] = []
     with _writing(staging / task.name):
         with ShardWriter(staging / task.name, job.config, job.fmt, compression=job.compression) as writer, \
                 TracksWriter(staging / task.tracks, job.compression) as twriter:
@@ -440,8 +458,9 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                                         skipped_records=stats.skipped, payload_format=stats.payload_format,
                                         span=(span.start, span.end) if span is not None else None,
                                         version=version))
+                skips += [[name, offset, why] for offset, why in stats.skips]
         report(done_bytes, scenarios, final=True)
-        return _finish(job, task, inputs, scenarios, samples, skipped_targets)
+        return _finish(job, task, inputs, scenarios, samples, skipped_targets, skips)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -694,7 +713,8 @@ def _verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
             scenarios=sh["scenarios"], samples=sh["samples"], skipped_targets=sh["skipped_targets"],
             shard=sh["file"], shard_bytes=sh["bytes"], shard_crc32c=sh["crc32c"], tracks_file=sh["tracks_file"],
             tracks_bytes=sh["tracks_bytes"], tracks_crc32c=sh["tracks_crc32c"], payload_format=first.payload_format,
-            inputs=inputs if sh["num_sources"] > 1 or manifest.get("grouped") else [], span=first.span))
+            inputs=inputs if sh["num_sources"] > 1 or manifest.get("grouped") else [], span=first.span,
+            skips=[list(k) for k in sh.get("skipped", [])]))
     return results
 
 
@@ -862,6 +882,8 @@ def convert(
             results.update(kept)
             summary.sources = [results[t.index] for t in tasks]
             summary.seconds = time.perf_counter() - t0
+            if summary.scenarios == 0:
+                raise ConversionError(_nothing_converted(summary, files))
             _commit(out, staging, summary, config, {**extra, "fingerprint": fp, "grouped": group is not None})
         except WorkerDied as exc:  # the finished shards are good: keep them for --resume, and say so
             done = _count_done(staging) if staging.is_dir() else 0
@@ -941,6 +963,18 @@ def _commit(out: Path, staging: Path, summary: ConversionSummary, config: Vector
     shutil.rmtree(staging)
 
 
+def _nothing_converted(summary: ConversionSummary, files: Sequence[str | os.PathLike[str]]) -> str:
+    """The error of a conversion that read no scenario at all: an output of nothing is never committed."""
+    skips = [k for s in summary.sources for k in s.skips]
+    if skips:
+        path, offset, why = skips[0]
+        first = why if offset is None else f"at byte {offset:,}: {why}"
+        return (f"{path}: no valid record in the {len(files)} input file(s): all {len(skips)} record(s) read were "
+                f"corrupt and skipped (--skip-corrupt; the first {first}); nothing was written")
+    return (f"{files[0]}: no records in the {len(files)} input file(s) (empty files?); nothing was written" if
+            len(files) > 1 else f"{files[0]}: no records in it (an empty file?); nothing was written")
+
+
 def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: dict[str, Any]) -> dict[str, Any]:
     # Grouped shards list each of their input files as a source; `source` is the index of a shard's first.
     files = [f for s in summary.sources for f in (s.inputs or [s])]
@@ -962,7 +996,8 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
         "shards": [{"file": s.shard, "source": first_source[i], "num_sources": len(s.inputs) or 1,
                     "scenarios": s.scenarios, "samples": s.samples,
                     "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,
-                    "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c}
+                    "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c,
+                    **({"skipped": s.skips} if s.skips else {})}
                    for i, s in enumerate(summary.sources)],
         "totals": {"scenarios": summary.scenarios, "samples": summary.samples,
                    "bytes_written": summary.bytes_written, "bytes_read": summary.bytes_read},

@@ -76,9 +76,9 @@ class Av1Reader:
         stats.records += 1
         try:
             seq = parse_sequence_csv(path)
-        except Av1FormatError:
+        except Av1FormatError as exc:
             if self.skip_corrupt:
-                stats.skipped += 1
+                stats.skip(None, str(exc).removeprefix(f"{path}: "))
                 stats.bytes_read = path.stat().st_size
                 return
             raise

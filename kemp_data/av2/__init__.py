@@ -54,7 +54,7 @@ class Av2Reader:
             scene = scene_from_scenario(sc, mf, targets=self.targets)
         except (Av2FormatError, Av2MapError, ValueError) as exc:
             if self.skip_corrupt:
-                stats.skipped += 1
+                stats.skip(None, str(exc).removeprefix(f"{path}: "))
                 stats.bytes_read = path.stat().st_size
                 return
             if isinstance(exc, Av2FormatError | Av2MapError):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
@@ -76,6 +76,12 @@ class ReadStats:
     bytes_read: int = 0
     crc32c: str = ""  # CRC-32C of the whole file (hex), filled when the file has been read to its end
     payload_format: str = ""  # what the records hold, as the adapter that read them reports it
+    skips: list[tuple[int | None, str]] = field(default_factory=list)  # (byte offset or None, why) of each skip
+
+    def skip(self, offset: int | None, reason: str) -> None:
+        """Count a skipped record (or, offset None, a skipped whole file) and say where and why."""
+        self.skipped += 1
+        self.skips.append((offset, reason))
 
 
 class _ChecksumStream:
@@ -200,7 +206,7 @@ def read_tfrecord(
             header = s.peek(_HEADER.size)
             if len(header) < _HEADER.size:
                 if skip_corrupt:
-                    stats.skipped += 1
+                    stats.skip(offset, f"truncated record header ({len(header)} of {_HEADER.size} bytes at the end)")
                     s.advance(len(header))
                     break
                 raise TFRecordError(f"{path}: truncated record header at byte {offset}")
@@ -212,8 +218,9 @@ def read_tfrecord(
                     raise TFRecordError(f"{path}: record at byte {offset} claims {length:,} payload bytes, more than "
                                         f"the {MAX_RECORD_BYTES:,} a record may hold (its length CRC is valid: a "
                                         "damaged or hostile file)")
-                stats.skipped += 1
                 _resync(s)
+                why = "bad length CRC" if masked_crc32c(header[:8]) != length_crc else f"absurd length {length:,}"
+                stats.skip(offset, f"{why}; {s.offset - offset:,} bytes skipped to the next valid header")
                 continue
             s.advance(_HEADER.size)
             payload = s.take(length)
@@ -221,7 +228,8 @@ def read_tfrecord(
             footer = s.take(_FOOTER.size)
             if len(payload) < length or len(footer) < _FOOTER.size:
                 if skip_corrupt:
-                    stats.skipped += 1
+                    stats.skip(offset, f"truncated record (header says {length:,} payload bytes, file ends at byte "
+                                       f"{s.offset:,})")
                     break
                 raise TFRecordError(
                     f"{path}: truncated record at byte {offset} (header says {length} payload bytes, "
@@ -229,7 +237,7 @@ def read_tfrecord(
                 )
             if _mask(payload_crc if payload_crc is not None else crc32c(payload)) != _FOOTER.unpack(footer)[0]:
                 if skip_corrupt:
-                    stats.skipped += 1
+                    stats.skip(offset, "bad payload CRC")
                     continue
                 raise TFRecordError(f"{path}: bad payload CRC in record at byte {offset}")
             stats.records += 1

@@ -324,7 +324,7 @@ def read_womd_file(
                      else decode_scenario(rec.payload, decoder, tracks_only=tracks_only))
         except (ValueError, DecodeError, IndexError) as exc:
             if skip_corrupt:
-                stats.skipped += 1
+                stats.skip(rec.offset, f"record {rec.index} is not a valid {fmt}: {exc}")
                 continue
             raise WomdFormatError(
                 f"{path}: record {rec.index} at byte {rec.offset} is not a valid {fmt}: {exc}"

@@ -156,11 +156,40 @@ def test_target_options(tmp_path: Path, womd_fixture_files: list[Path], args: tu
     assert f"samples {len(expected)}," in result.stdout
 
 
-def test_skip_corrupt_reports_the_count(tmp_path: Path, corrupt_file: Path) -> None:
-    result = run("womd", corrupt_file, "--out", tmp_path / "o", "-q", "--skip-corrupt")
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_skip_corrupt_reports_file_offset_and_reason(tmp_path: Path, corrupt_file: Path, workers: str) -> None:
+    second = len(encode_record(next(read_tfrecord(corrupt_file, skip_corrupt=True)).payload))
+    result = run("womd", corrupt_file, "--out", tmp_path / "o", "-q", "--skip-corrupt", "--workers", workers,
+                 "--records-per-shard", "1")
     assert result.exit_code == 0, result.output
-    assert "skipped 1 corrupt record(s)" in result.stdout
     assert "scenarios 1," in result.stdout
+    lines = result.stdout.splitlines()
+    at = lines.index(f'  skipped 1 corrupt record(s) (--skip-corrupt; each listed in {tmp_path / "o" / "manifest.json"} '
+                     'under its shard\'s "skipped"):')
+    assert lines[at + 1] == f"    {corrupt_file}: byte {second:,}: bad payload CRC"
+    skipped = [sh.get("skipped") for sh in read_manifest(tmp_path / "o")["shards"]]
+    assert skipped == [None, [[str(corrupt_file), second, "bad payload CRC"]]]
+
+
+def test_nothing_converted_is_an_error(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    """A file with no valid record, and an empty file: exit 1 with one line, no output folder."""
+    junk = tmp_path / "junk.tfrecord"
+    junk.write_bytes(b"not a tfrecord at all " * 40)
+    result = run("womd", junk, "--out", tmp_path / "o", "-q", "--skip-corrupt")
+    assert result.exit_code == 1
+    assert result.stderr.strip() == (f"error: {junk}: no valid record in the 1 input file(s): all 1 record(s) read "
+                                     "were corrupt and skipped (--skip-corrupt; the first at byte 0: bad length CRC; "
+                                     "880 bytes skipped to the next valid header); nothing was written")
+    assert not (tmp_path / "o").exists()
+    empty = tmp_path / "empty.tfrecord"
+    empty.write_bytes(b"")
+    result = run("womd", empty, "--out", tmp_path / "o", "-q")
+    assert result.exit_code == 1
+    assert result.stderr.strip() == f"error: {empty}: no records in it (an empty file?); nothing was written"
+    assert not (tmp_path / "o").exists()
+    result = run("womd", empty, *womd_fixture_files, "--out", tmp_path / "o", "-q")  # among others: said
+    assert result.exit_code == 0, result.output
+    assert f"  note: 1 input file(s) held no record at all (empty files?): {empty}" in result.stdout.splitlines()
 
 
 def test_overwrite(tmp_path: Path, womd_fixture_files: list[Path]) -> None:
