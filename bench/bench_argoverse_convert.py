@@ -130,11 +130,12 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     args = ap.parse_args()
 
-    from kemp_data.av1 import CityMaps, convert_av1, parse_sequence_csv, read_av1_file
+    from kemp_data.av1 import CityMaps, parse_sequence_csv, read_av1_file
     from kemp_data.av1.synthetic import write_city_map, write_synthetic_sequences
     from kemp_data.av1.vector_map import read_vector_map
-    from kemp_data.av2 import convert_av2, parse_scenario_parquet, read_av2_scenario
+    from kemp_data.av2 import parse_scenario_parquet, read_av2_scenario
     from kemp_data.av2.synthetic import write_synthetic_split
+    from kemp_data.conversion import convert_av1, convert_av2
 
     tmp = Path(tempfile.mkdtemp(prefix="kemp-bench-av-"))
     work = args.workdir or tmp

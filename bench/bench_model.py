@@ -36,7 +36,7 @@ SCENARIO = {"num_tracks": 48, "num_map_points": 8000, "num_to_predict": 8}
 
 def make_shards(workdir: Path, name: str, seeds: range) -> Path:
     """Synthetic WOMD scenarios (4 per file) → a shard folder, cached."""
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
     from kemp_data.womd.synthetic import write_synthetic_file
 
     out = workdir / f"{name}-shards"

@@ -40,7 +40,10 @@ import json, os, sys, time
 sys.path.insert(0, os.getcwd())
 import kemp_data
 assert kemp_data.__file__.startswith(os.getcwd()), kemp_data.__file__
-from kemp_data.womd import convert_womd
+try:
+    from kemp_data.conversion import convert_womd
+except ImportError:  # the v1 code of a871dd9
+    from kemp_data.womd import convert_womd
 warm, out, fmt, files = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
 convert_womd([warm], out + "-warm", fmt=fmt, overwrite=True)
 cpu = wall = float("inf")

@@ -65,7 +65,7 @@ def main() -> int:
     args = ap.parse_args()
     from bench_womd_convert import _generate
 
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
 
     tmp = args.workdir or Path(tempfile.mkdtemp(prefix="kemp-bench-writers-"))
     tmp.mkdir(parents=True, exist_ok=True)

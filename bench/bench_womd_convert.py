@@ -126,8 +126,8 @@ def _breakdown(files: list[Path], out: Path, fmt: str, repeat: int = 2) -> dict[
 def _real_rows(real: Path, n: int, workdir: Path, tmp: Path) -> dict[str, tuple[float, float, int, int]]:
     """End to end on a real scenario repeated n times (both shard formats, interleaved, best of 3): name ->
     (wall s, CPU s, samples, scenarios). Empty where the file is absent."""
+    from kemp_data.conversion import convert_womd
     from kemp_data.io.tfrecord import encode_record, read_tfrecord
-    from kemp_data.womd import convert_womd
 
     if not real.exists():
         print(f"(no real scenario at {real}: its rows are left out)")
@@ -172,7 +172,7 @@ def _peak_rss_convert(files: list[Path], out: Path) -> tuple[float, float]:
     """Run a conversion in a fresh process; return (peak RSS MB, seconds)."""
     # VmHWM of the new process image: ru_maxrss would include the parent's RSS inherited through fork.
     code = (
-        "import time; from kemp_data.womd import convert_womd; t=time.perf_counter(); "
+        "import time; from kemp_data.conversion import convert_womd; t=time.perf_counter(); "
         f"convert_womd({[str(f) for f in files]!r}, {str(out)!r}, overwrite=True); dt=time.perf_counter()-t; "
         "hwm=[ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0].split()[1]; "
         "print(int(hwm) / 1024, dt)"
@@ -193,8 +193,8 @@ def main() -> int:
                          "(skipped where absent; default: the shared sample)")
     args = ap.parse_args()
 
+    from kemp_data.conversion import convert_womd
     from kemp_data.io.tfrecord import read_tfrecord
-    from kemp_data.womd import convert_womd
     from kemp_data.womd._wire import decode_scenario_arrays
     from kemp_data.womd.adapter import decode_scenario
     from kemp_data.womd.proto import parse_scenario

@@ -104,13 +104,13 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: in
       kemp-preprocess womd /data/womd/validation --out shards/val --workers 8
       kemp-preprocess womd /data/womd/validation --out shards/val --workers 8 --resume   # after a crash
     """
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
 
     with fail_on_error(), sigterm_as_interrupt():
         config = _config("womd", targets, target_types, max_neighbors, max_polylines, points_per_polyline,
                          break_distance, max_signals)
+        from kemp_data.conversion import expand_inputs
         from kemp_data.io.fs import input_size
-        from kemp_data.pipeline import expand_inputs
         from kemp_data.womd import PATTERNS
 
         files = expand_inputs(inputs, PATTERNS)
@@ -127,7 +127,7 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: in
 
 
 def _total_bytes(inputs: tuple[Path, ...], patterns: tuple[str, ...]) -> int:
-    from kemp_data.pipeline import expand_inputs
+    from kemp_data.conversion import expand_inputs
 
     return sum(p.stat().st_size for p in expand_inputs(inputs, patterns))
 
@@ -159,7 +159,8 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
     Example:
       kemp-preprocess av1 /data/av1/val/data --out shards/av1-val --map-dir /data/av1/map_files
     """
-    from kemp_data.av1 import PATTERNS, convert_av1
+    from kemp_data.av1 import PATTERNS
+    from kemp_data.conversion import convert_av1
 
     with fail_on_error(), sigterm_as_interrupt():
         config = _config("av1", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
@@ -197,7 +198,8 @@ def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, targe
     Example:
       kemp-preprocess av2 /data/av2/val --out shards/av2-val --targets scored
     """
-    from kemp_data.av2 import PATTERNS, convert_av2
+    from kemp_data.av2 import PATTERNS
+    from kemp_data.conversion import convert_av2
 
     with fail_on_error(), sigterm_as_interrupt():
         config = _config("av2", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,

@@ -12,7 +12,7 @@ from enum import IntEnum, IntFlag
 
 import numpy as np
 
-from kemp_data._numba import njit
+from kemp_data.jit import njit
 
 
 class SceneError(ValueError):

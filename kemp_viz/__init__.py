@@ -8,7 +8,9 @@ it, when called, and they draw on the Agg canvas (no pyplot, no global backend c
 - `kemp_viz.predictions`: `read_scenario_predictions`, a predictions Parquet file matched to scenes.
 - `kemp_viz.render`: `render_scenario`, `render_grid`, `save_figure`, `RenderOptions`.
 - `kemp_viz.style`: the colours (the legend of docs/viz.md).
-- `kemp_viz.demo`: `run_demo`, the end-to-end demo on the bundled fixtures.
+
+The end-to-end demo (`kemp-demo`) composes this package with the converter, the model and the scorer; it lives
+on the command-line side, in kemp_cli.demo.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Every single-file writer of kemp (predictions, scores, pictures, submissions, ch
 files) writes through :func:`atomic_path`: the content goes to a hidden temporary file beside the target
 (``.NAME.tmp-PID``, same folder, so same file system), which is renamed onto the target only when the whole
 content is written. A failure at any point (full disk, quota, file size limit, a crash of the writer) removes
-the temporary file and leaves the target as it was. Shard folders have their own staging (kemp_data.pipeline,
+the temporary file and leaves the target as it was. Shard folders have their own staging (kemp_data.conversion,
 kemp_data.shards.folder) and reuse :func:`write_failure_reason` for their messages.
 
 A library (``atomicwrites``, archived; ``safer``) hands out a file object; the writers here (pyarrow,

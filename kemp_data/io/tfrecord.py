@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
@@ -19,6 +19,7 @@ import google_crc32c
 from kemp_data.io.atomic import atomic_path
 from kemp_data.io.crc import crc32c_combine
 from kemp_data.io.fs import as_input, input_size, open_input
+from kemp_data.io.stats import ReadStats
 
 _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
@@ -67,21 +68,6 @@ class Span:
     end: int
     first_record: int
     records: int
-
-
-@dataclass
-class ReadStats:
-    records: int = 0
-    skipped: int = 0  # corrupt records skipped (only with skip_corrupt)
-    bytes_read: int = 0
-    crc32c: str = ""  # CRC-32C of the whole file (hex), filled when the file has been read to its end
-    payload_format: str = ""  # what the records hold, as the adapter that read them reports it
-    skips: list[tuple[int | None, str]] = field(default_factory=list)  # (byte offset or None, why) of each skip
-
-    def skip(self, offset: int | None, reason: str) -> None:
-        """Count a skipped record (or, offset None, a skipped whole file) and say where and why."""
-        self.skipped += 1
-        self.skips.append((offset, reason))
 
 
 class _ChecksumStream:

@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
-from kemp_data._numba import njit
+from kemp_data.jit import njit
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import ShardError, read_manifest, verify_file
 from kemp_data.shards.writer import ipc_codec, parquet_compression

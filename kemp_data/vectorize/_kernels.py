@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kemp_data._numba import njit
+from kemp_data.jit import njit
 
 
 @njit

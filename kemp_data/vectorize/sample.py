@@ -14,6 +14,7 @@ import numpy as np
 
 from kemp_data.scene import POLYGON_KINDS, ObjectType, Scene
 from kemp_data.vectorize import _kernels
+from kemp_data.vectorize.columns import columns
 from kemp_data.vectorize.config import VectorizeConfig
 
 
@@ -102,9 +103,7 @@ def vectorize_scene(scene: Scene, config: VectorizeConfig) -> tuple[dict[str, np
 
 @functools.lru_cache(maxsize=16)
 def _columns(config: VectorizeConfig) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
-    """`schema.columns(config)`, computed once per config (it is needed for every scene)."""
-    from kemp_data.shards.schema import columns
-
+    """`columns(config)`, computed once per config (it is needed for every scene)."""
     return columns(config)
 
 

@@ -21,7 +21,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from kemp_data._numba import njit
+from kemp_data.jit import njit
 
 # Indices into the counters array.
 C_TS, C_TRK, C_ST, C_OOI, C_TTP, C_MF, C_PT, C_ENTRY, C_EXIT, C_SL, C_DYN, C_LS = range(12)

@@ -13,9 +13,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from kemp_data._numba import njit
 from kemp_data.io.fs import InputPath, as_input
 from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
+from kemp_data.jit import njit
 from kemp_data.scene import (
     MapFeatures,
     MapKind,

@@ -15,7 +15,7 @@ from functools import partial
 import numba as nb
 import numpy as np
 
-from kemp_data._numba import njit
+from kemp_data.jit import njit
 
 # The house decorator: same options everywhere.
 njit_parallel = partial(njit, parallel=True)

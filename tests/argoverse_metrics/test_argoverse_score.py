@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 from argoverse_cases import REAL_AV2_ID
 
-from kemp_data.av1 import convert_av1
 from kemp_data.av1.synthetic import write_synthetic_sequences
-from kemp_data.av2 import convert_av2
 from kemp_data.av2.synthetic import write_synthetic_split
+from kemp_data.conversion import convert_av1, convert_av2
 from kemp_metrics.argoverse import ForecastingConfig, reference
 from kemp_metrics.argoverse.ground_truth import iter_argoverse_ground_truth
 from kemp_metrics.argoverse.predictions import ArgoversePredictions, predictions_from_arrays, write_argoverse_parquet

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from av1_reference import HEADER, tiny_csv_lines, write_lines
 
-from kemp_data.av1 import Av1FormatError, convert_av1, parse_sequence_csv, read_av1_file
+from kemp_data.av1 import Av1FormatError, parse_sequence_csv, read_av1_file
 from kemp_data.av1.synthetic import CsvRows, synthetic_rows, write_sequence_csv
+from kemp_data.conversion import convert_av1
 from kemp_data.shards.reader import read_all
 
 

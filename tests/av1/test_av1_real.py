@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from av1_reference import first_timestamps_only, reference_rows, reference_times
 
-from kemp_data.av1 import convert_av1, parse_sequence_csv, read_av1_file
+from kemp_data.av1 import parse_sequence_csv, read_av1_file
+from kemp_data.conversion import convert_av1
 from kemp_data.scene import ObjectType, TrackCategory
 from kemp_data.shards.reader import read_all, read_manifest
 from kemp_data.shards.tracks import iter_scenario_tracks

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kemp_data.av1 import CityMaps, convert_av1, read_av1_file
+from kemp_data.av1 import CityMaps, read_av1_file
 from kemp_data.av1.adapter import map_query_box, parse_sequence_csv, scene_from_sequence
 from kemp_data.av1.synthetic import grid_city_lanes, write_city_map
 from kemp_data.av1.vector_map import (
@@ -20,7 +20,7 @@ from kemp_data.av1.vector_map import (
     read_vector_map,
     write_vector_map,
 )
-from kemp_data.pipeline import ConversionError
+from kemp_data.conversion import convert_av1
 from kemp_data.scene import LaneFlag, MapKind, PolylineType
 from kemp_data.shards.reader import read_all, read_manifest
 from kemp_data.spatial import GridIndex
@@ -268,7 +268,7 @@ def test_a_missing_city_map_names_the_folder_and_the_sequence(real_av1_files: li
     maps = tmp_path / "maps"
     write_city_map(maps, "PIT", blocks=2)
     mia = next(p for p in real_av1_files if "MIA" in p.read_text().split("\n", 2)[1])
-    with pytest.raises(ConversionError, match=rf"{re.escape(str(maps))}: no vector map for city MIA .*needed by "
+    with pytest.raises(VectorMapError, match=rf"{re.escape(str(maps))}: no vector map for city MIA .*needed by "
                                               rf"{re.escape(str(mia))}"):
         convert_av1([mia], tmp_path / "out", map_dir=maps)
     assert not (tmp_path / "out").exists()

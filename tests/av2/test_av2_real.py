@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from av2_reference import REAL_ID, reference_map, reference_rows
 
-from kemp_data.av2 import convert_av2, read_av2_scenario
+from kemp_data.av2 import read_av2_scenario
 from kemp_data.av2.map_json import BOUNDARY_ID_OFFSET, MARK_TYPE_MAP, read_map_json
+from kemp_data.conversion import convert_av2
 from kemp_data.scene import LaneFlag, MapKind, ObjectType, PolylineType, TrackCategory
 from kemp_data.shards.reader import read_all, read_manifest
 from kemp_data.shards.tracks import iter_scenario_tracks

@@ -12,10 +12,11 @@ import pyarrow.compute as pc
 import pytest
 from av2_reference import straight_track
 
-from kemp_data.av2 import Av2FormatError, Av2MapError, convert_av2, parse_scenario_parquet, read_av2_scenario
+from kemp_data.av2 import Av2FormatError, Av2MapError, parse_scenario_parquet, read_av2_scenario
 from kemp_data.av2.adapter import OBJECT_TYPE_MAP
 from kemp_data.av2.synthetic import synthetic_map, write_synthetic_scenario
 from kemp_data.av2.writer import scenario_table, write_scenario_parquet
+from kemp_data.conversion import convert_av2
 from kemp_data.scene import ObjectType
 from kemp_data.shards.reader import read_all
 

@@ -164,8 +164,9 @@ def test_skip_corrupt_reports_file_offset_and_reason(tmp_path: Path, corrupt_fil
     assert result.exit_code == 0, result.output
     assert "scenarios 1," in result.stdout
     lines = result.stdout.splitlines()
-    at = lines.index(f'  skipped 1 corrupt record(s) (--skip-corrupt; each listed in {tmp_path / "o" / "manifest.json"} '
-                     'under its shard\'s "skipped"):')
+    manifest = tmp_path / "o" / "manifest.json"
+    at = lines.index(f'  skipped 1 corrupt record(s) (--skip-corrupt; each listed in {manifest} under its shard\'s '
+                     '"skipped"):')
     assert lines[at + 1] == f"    {corrupt_file}: byte {second:,}: bad payload CRC"
     skipped = [sh.get("skipped") for sh in read_manifest(tmp_path / "o")["shards"]]
     assert skipped == [None, [[str(corrupt_file), second, "bad payload CRC"]]]
@@ -327,9 +328,8 @@ def test_zero_size_options_are_refused(option: str, fmt: str, tmp_path: Path, wo
     r = subprocess.run([str(bin_dir / "kemp-preprocess"), "womd", str(womd_fixture_files[0]), "--out", str(out),
                         "--format", fmt, option, "0", "-q"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and f"Invalid value for '{option}'" in r.stderr and not out.exists(), r.stderr
-    from kemp_data.pipeline import ConversionError
+    from kemp_data.conversion import ConversionError, convert_womd
     from kemp_data.vectorize.config import VectorizeConfig
-    from kemp_data.womd import convert_womd
 
     name = option[2:].replace("-", "_")
     config = VectorizeConfig.for_dataset("womd", **{name: 0})

@@ -30,7 +30,7 @@ def _one_thread():
 @pytest.fixture(scope="session")
 def womd_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """fixtures/womd (4 synthetic scenarios, 12 targets, 2 files) converted to a Parquet shard folder."""
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
 
     out = tmp_path_factory.mktemp("model") / "womd-shards"
     convert_womd([REPO / "fixtures" / "womd"], out)

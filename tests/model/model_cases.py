@@ -67,15 +67,15 @@ def random_batch(b: int = 4, h: int = 11, t: int = 80, a: int = 6, m: int = 10, 
 def argoverse_shards(root: Path, dataset: str, count: int = 3) -> Path:
     """A small shard folder of synthetic AV1 or AV2 scenarios (2 per shard)."""
     if dataset == "av1":
-        from kemp_data.av1 import convert_av1
         from kemp_data.av1.synthetic import write_city_map, write_synthetic_sequences
+        from kemp_data.conversion import convert_av1
 
         write_city_map(root / "maps", blocks=10)
         write_synthetic_sequences(root / "av1", count, extent_m=1000)
         convert_av1([root / "av1"], root / "av1-shards", map_dir=root / "maps", per_shard=2)
     else:
-        from kemp_data.av2 import convert_av2
         from kemp_data.av2.synthetic import write_synthetic_split
+        from kemp_data.conversion import convert_av2
 
         write_synthetic_split(root / "av2", count)
         convert_av2([root / "av2"], root / "av2-shards", per_shard=2)

@@ -14,8 +14,8 @@ torch = require_module("torch", TORCH_MISSING)
 
 from model_cases import argoverse_shards  # noqa: E402
 
+from kemp_data.conversion import convert_womd  # noqa: E402
 from kemp_data.shards.reader import read_all  # noqa: E402
-from kemp_data.womd import convert_womd  # noqa: E402
 from kemp_model.data import ShardDataset, make_loader, read_shard_info  # noqa: E402
 
 FORK_WARNING = "ignore:This process .* is multi-threaded:DeprecationWarning"  # Python >= 3.12 on fork with threads

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from resume_cases import NUM_FILES, PER_FILE
 
+from kemp_data.conversion import convert_womd
 from kemp_data.io.tfrecord import write_tfrecord
-from kemp_data.womd import convert_womd
 from kemp_data.womd.synthetic import make_scenario
 
 

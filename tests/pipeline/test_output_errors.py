@@ -15,9 +15,8 @@ from pathlib import Path
 import pytest
 from strict import small_disk
 
-from kemp_data.pipeline import ConversionError
+from kemp_data.conversion import ConversionError, convert_womd
 from kemp_data.shards.manifest import crc32c_file
-from kemp_data.womd import convert_womd
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "womd"
 

@@ -15,11 +15,11 @@ import pytest
 from folders import same_folder
 from strict import require_module
 
+from kemp_data.conversion import ConversionError, convert_womd
 from kemp_data.io.crc import combine_hex, crc32c_combine
 from kemp_data.io.tfrecord import encode_record, index_tfrecord, split_spans
-from kemp_data.pipeline import ConversionError
 from kemp_data.shards.reader import read_all
-from kemp_data.womd import WomdReader, convert_womd
+from kemp_data.womd import WomdReader
 from kemp_data.womd.synthetic import make_scenario
 
 SMALL = {"num_tracks": 12, "num_map_points": 600, "num_to_predict": 2}
@@ -145,8 +145,8 @@ def test_unclean_framing_is_not_split(tmp_path: Path) -> None:
 
 
 def test_grouped_datasets_on_workers(tmp_path: Path) -> None:
-    from kemp_data.av2 import convert_av2
     from kemp_data.av2.synthetic import write_synthetic_split
+    from kemp_data.conversion import convert_av2
 
     write_synthetic_split(tmp_path / "val", 7, seed=3)
     convert_av2([tmp_path / "val"], tmp_path / "a", per_shard=4)  # shards of 4 and 3 scenarios
@@ -185,7 +185,7 @@ def test_ray_executor_on_a_local_instance(womd_inputs: Path, serial_cut: Path, t
 
 
 def test_summary_names_how_the_work_ran() -> None:
-    from kemp_data.pipeline import ConversionSummary
+    from kemp_data.conversion import ConversionSummary
 
     assert "on 2 worker(s)" in ConversionSummary("o", "womd", "parquet", workers=2).describe()
     assert "on 2 worker(s) on Ray" in ConversionSummary("o", "womd", "parquet", workers=2, executor="ray").describe()

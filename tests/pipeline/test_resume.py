@@ -16,10 +16,9 @@ import pytest
 from folders import same_folder
 from resume_cases import NUM_FILES, PER_FILE
 
+from kemp_data.conversion import ConversionError, convert_womd
 from kemp_data.io.tfrecord import write_tfrecord
-from kemp_data.pipeline import ConversionError
 from kemp_data.shards.reader import read_all
-from kemp_data.womd import convert_womd
 
 
 def _cli(*args: object) -> list[str]:
@@ -180,8 +179,8 @@ def test_interrupt_keeps_finished_shards(inputs: Path, uninterrupted: Path, tmp_
 
 def test_grouped_argoverse_conversion_resumes(tmp_path: Path) -> None:
     """Shards of several files (AV2 scenario folders) resume the same way: kept shards are not redone."""
-    from kemp_data.av2 import convert_av2
     from kemp_data.av2.synthetic import write_synthetic_split
+    from kemp_data.conversion import convert_av2
 
     write_synthetic_split(tmp_path / "val", 7, seed=5)
     convert_av2([tmp_path / "val"], tmp_path / "ref", per_shard=2)
@@ -202,7 +201,8 @@ def test_grouped_argoverse_conversion_resumes(tmp_path: Path) -> None:
 _RACER = r"""
 import os, sys, time
 from pathlib import Path
-from kemp_data.pipeline import ConversionError, _locked
+from kemp_data.conversion import ConversionError
+from kemp_data.conversion.staging import lock_folder as _locked
 out, rounds = Path(sys.argv[1]), int(sys.argv[2])
 (out.parent / f"ready-{os.getpid()}").touch()
 while not (out.parent / "go").exists():  # start together

@@ -13,9 +13,8 @@ from pathlib import Path
 import pytest
 from strict import require_module
 
+from kemp_data.conversion import ConversionError, convert_womd
 from kemp_data.io.fs import RemoteError
-from kemp_data.pipeline import ConversionError
-from kemp_data.womd import convert_womd
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "womd"
 
@@ -82,7 +81,7 @@ def test_missing_url_and_unknown_protocol(tmp_path: Path) -> None:
 
 
 def test_argoverse_urls_are_refused_clearly(tmp_path: Path) -> None:
-    from kemp_data.av2 import convert_av2
+    from kemp_data.conversion import convert_av2
 
     (tmp_path / "val").mkdir()
     with pytest.raises(ConversionError, match="URL inputs are read for WOMD TFRecords"):

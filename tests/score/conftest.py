@@ -27,7 +27,7 @@ def synthetic_raw(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 @pytest.fixture(scope="session")
 def synthetic_shards(synthetic_raw: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The same scenarios converted by kemp-preprocess's library function."""
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
 
     out = tmp_path_factory.mktemp("womd_shards") / "shards"
     convert_womd(synthetic_raw, out)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from score_cases import make_predictions, write_predictions
 
+from kemp_data.conversion import convert_womd
 from kemp_data.shards.manifest import read_manifest
-from kemp_data.womd import convert_womd
 from kemp_metrics.ground_truth import GroundTruthError
 from kemp_metrics.score import score_womd
 

@@ -144,7 +144,7 @@ def test_json_report_shape(noisy, synthetic_raw):
 
 def test_raw_files_and_a_shard_folder_mixed_with_worker_processes(synthetic_raw, synthetic_tracks, tmp_path):
     """Raw files go to two worker processes, the shard folder between them is read here: same numbers."""
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
     from kemp_data.womd.synthetic import write_synthetic_file
 
     extra = tmp_path / "extra.tfrecord"

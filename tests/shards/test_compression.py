@@ -13,11 +13,10 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 import pytest
 
-from kemp_data.pipeline import ConversionError
+from kemp_data.conversion import ConversionError, convert_womd
 from kemp_data.shards.reader import read_all
 from kemp_data.shards.tracks import iter_scenario_tracks
 from kemp_data.shards.writer import COMPRESSIONS
-from kemp_data.womd import convert_womd
 
 CASES = [(fmt, c) for fmt, codecs in COMPRESSIONS.items() for c in codecs]
 PARQUET_NAME = {"zstd": "ZSTD", "lz4": "LZ4", "snappy": "SNAPPY", "none": "UNCOMPRESSED", "deflate": "ZSTD"}

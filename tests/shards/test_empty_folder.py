@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+from kemp_data.conversion import convert_womd
 from kemp_data.scene import ObjectType
 from kemp_data.shards.reader import iter_batches, read_all
 from kemp_data.shards.schema import columns
 from kemp_data.vectorize.config import VectorizeConfig
-from kemp_data.womd import convert_womd
 
 
 def test_no_samples_gives_empty_arrays_of_the_schema(womd_fixture_files, tmp_path) -> None:  # noqa: ANN001

@@ -10,10 +10,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from kemp_data.conversion import convert_womd
 from kemp_data.shards.manifest import ShardError, read_manifest
 from kemp_data.shards.reader import iter_batches, read_all
 from kemp_data.shards.tracks import iter_scenario_tracks
-from kemp_data.womd import convert_womd
 
 
 @pytest.fixture(scope="module")

@@ -15,12 +15,12 @@ import pyarrow.parquet as pq
 import pytest
 from strict import small_disk
 
+from kemp_data.conversion import convert_womd
 from kemp_data.shards import folder as F
 from kemp_data.shards.manifest import MANIFEST, ShardError, read_manifest
 from kemp_data.shards.reader import read_all
 from kemp_data.shards.tracks import iter_scenario_tracks
 from kemp_data.vectorize.config import VectorizeConfig
-from kemp_data.womd import convert_womd
 
 BIN = Path(sys.executable).parent
 V1 = Path(__file__).resolve().parents[2] / "fixtures" / "shards-v1"

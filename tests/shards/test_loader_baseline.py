@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kemp_data.conversion import convert_womd
 from kemp_data.shards.reader import iter_batches
 from kemp_data.vectorize.config import VectorizeConfig
-from kemp_data.womd import convert_womd, read_womd_file
+from kemp_data.womd import read_womd_file
 
 DT_S = 0.1  # WOMD steps are 10 Hz
 

@@ -14,8 +14,8 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 import pytest
 
+from kemp_data.conversion import ConversionError, convert_womd
 from kemp_data.io.tfrecord import TFRecordError, encode_record, read_tfrecord, write_tfrecord
-from kemp_data.pipeline import ConversionError
 from kemp_data.scene import ObjectType
 from kemp_data.shards.manifest import EXTENSION, crc32c_file, part_name, samples_file, tracks_file
 from kemp_data.shards.reader import ShardError, iter_batches, read_all, read_manifest, shard_files
@@ -23,7 +23,7 @@ from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, arrow_schema, c
 from kemp_data.shards.writer import ShardWriter
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
-from kemp_data.womd import WomdFormatError, convert_womd, read_womd_file
+from kemp_data.womd import WomdFormatError, read_womd_file
 
 CONFIG = VectorizeConfig.for_dataset("womd", targets="all")
 FORMATS = ["parquet", "npz", "arrow"]

@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="session")
 def viz_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """fixtures/womd (4 scenarios, 12 targets) converted to a Parquet shard folder."""
-    from kemp_data.womd import convert_womd
+    from kemp_data.conversion import convert_womd
 
     out = tmp_path_factory.mktemp("viz") / "womd-shards"
     convert_womd([REPO / "fixtures" / "womd"], out)

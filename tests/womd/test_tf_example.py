@@ -9,11 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kemp_data.conversion import convert_womd
 from kemp_data.io.tfrecord import ReadStats, read_tfrecord, write_tfrecord
 from kemp_data.scene import MapKind
 from kemp_data.shards.reader import read_all, read_manifest
 from kemp_data.vectorize.sample import to_world_frame
-from kemp_data.womd import WomdFormatError, convert_womd, read_womd_file
+from kemp_data.womd import WomdFormatError, read_womd_file
 from kemp_data.womd.proto import message_class
 
 

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import contextlib
 
+from kemp_data.shards.tracks import ScenarioTracks, _scene_row
+from kemp_data.vectorize.config import VectorizeConfig
+from kemp_data.vectorize.sample import vectorize_scene
+from kemp_data.womd.adapter import decode_scenario
+from kemp_data.womd.synthetic import make_scenario
+
 
 def warm_up() -> None:
-    from kemp_data.shards.tracks import ScenarioTracks, _scene_row
-    from kemp_data.vectorize.config import VectorizeConfig
-    from kemp_data.vectorize.sample import vectorize_scene
-    from kemp_data.womd.adapter import decode_scenario
-    from kemp_data.womd.synthetic import make_scenario
-
     payload = make_scenario(0, num_tracks=4, num_map_points=64, num_to_predict=1).SerializeToString()
     decode_scenario(payload, "numba", tracks_only=True)  # the scoring path's decoder variant
     scene = decode_scenario(payload, "numba")

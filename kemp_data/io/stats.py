@@ -1,0 +1,26 @@
+"""What a reader saw of one input file: records read and skipped (where and why), bytes, CRC, format.
+
+Every adapter's reader fills one (TFRecord files, AV1 CSVs, AV2 parquet files); the conversion records it in
+the done-files and the manifest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["ReadStats"]
+
+
+@dataclass
+class ReadStats:
+    records: int = 0
+    skipped: int = 0  # corrupt records skipped (only with skip_corrupt)
+    bytes_read: int = 0
+    crc32c: str = ""  # CRC-32C of the whole file (hex), filled when the file has been read to its end
+    payload_format: str = ""  # what the records hold, as the adapter that read them reports it
+    skips: list[tuple[int | None, str]] = field(default_factory=list)  # (byte offset or None, why) of each skip
+
+    def skip(self, offset: int | None, reason: str) -> None:
+        """Count a skipped record (or, offset None, a skipped whole file) and say where and why."""
+        self.skipped += 1
+        self.skips.append((offset, reason))
