@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 
-def _best(fn, repeat: int = 2) -> float:  # noqa: ANN001
+def _best(fn, repeat: int = 2) -> float:
     best = float("inf")
     for _ in range(repeat):
         t = time.perf_counter()
@@ -40,7 +40,7 @@ def _best(fn, repeat: int = 2) -> float:  # noqa: ANN001
 
 # ---- the baselines: what a straightforward pandas implementation does ----
 
-def av1_pandas_scene(path: Path):  # noqa: ANN201
+def av1_pandas_scene(path: Path):
     """pd.read_csv, step indices from the sorted timestamps, then one groupby loop over the tracks."""
     import pandas as pd
 
@@ -75,7 +75,7 @@ def av1_pandas_scene(path: Path):  # noqa: ANN201
                  track_category=np.array([int(CATEGORY_MAP[x]) for x in types], np.int8))
 
 
-def av2_pandas_scene(folder: Path):  # noqa: ANN201
+def av2_pandas_scene(folder: Path):
     """pd.read_parquet, then av2's loader pattern: groupby("track_id"), per-track arrays, then the Scene."""
     import pandas as pd
 
@@ -116,7 +116,7 @@ def av2_pandas_scene(folder: Path):  # noqa: ANN201
                  track_category=np.array(cats, np.int8))
 
 
-def _same_tracks(a, b) -> None:  # noqa: ANN001
+def _same_tracks(a, b) -> None:
     for name in ("position", "valid", "heading", "velocity", "object_type"):
         assert np.array_equal(getattr(a.tracks, name), getattr(b.tracks, name)), name
     assert a.track_names == b.track_names and list(a.tracks_to_predict) == list(b.tracks_to_predict)
@@ -168,14 +168,14 @@ def main() -> int:
     vm = read_vector_map(xml)
     load_s = time.perf_counter() - t
     maps = CityMaps(map_dir)
-    maps._maps["MIA"] = vm  # noqa: SLF001 - reuse the map loaded above
+    maps._maps["MIA"] = vm  # reuse the map loaded above
     row("av1", "kemp: CSV -> Scene (with map lanes)", _best(lambda: [read_av1_file(p, maps=maps) for p in csvs]), n1)
     rng = np.random.default_rng(0)
     boxes = [(x - 100, y - 100, x + 130, y + 130) for x, y in rng.uniform(100, 2900, (2000, 2))]
     grid_s = _best(lambda: [vm.query_box(*b) for b in boxes]) / len(boxes)
     b_all = vm.boxes
 
-    def scan(b):  # noqa: ANN001, ANN202
+    def scan(b):
         return np.flatnonzero((b_all[:, 0] <= b[2]) & (b_all[:, 2] >= b[0]) & (b_all[:, 1] <= b[3])
                               & (b_all[:, 3] >= b[1]))
 

@@ -46,7 +46,7 @@ def synthetic(rng: np.random.Generator, n: int, m: int, t: int, actors: int = 1)
     return gt, traj, probs
 
 
-def timed(fn, repeat: int = 3) -> tuple[float, object]:  # noqa: ANN001
+def timed(fn, repeat: int = 3) -> tuple[float, object]:
     best, out = float("inf"), None
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -89,8 +89,8 @@ def write_shards(folder: Path, dataset: str, ids: list[str], names: list[str], g
 def bench_av1(rng: np.random.Generator, n: int, m: int, work: Path) -> list[dict]:
     from kemp_metrics.argoverse import ForecastingConfig, Forecasts, GroundTruthFutures, compute_forecasting_metrics
     from kemp_metrics.argoverse import reference as ref
-    from kemp_metrics.argoverse.predictions import predictions_from_arrays, write_argoverse_parquet
-    from kemp_metrics.argoverse.score import score_argoverse
+    from kemp_metrics.io.argoverse.predictions import predictions_from_arrays, write_argoverse_parquet
+    from kemp_metrics.score.argoverse import score_argoverse
 
     gt, traj, probs = synthetic(rng, n, m, 30)
     probs = probs * rng.uniform(0.5, 2.0, (n, 1))  # AV1 probabilities need not sum to 1
@@ -129,8 +129,8 @@ def bench_av2(rng: np.random.Generator, n: int, m: int, actors: int, work: Path,
         compute_forecasting_metrics,
         compute_multi_world_metrics,
     )
-    from kemp_metrics.argoverse.predictions import predictions_from_arrays, write_challenge_submission
-    from kemp_metrics.argoverse.score import score_argoverse
+    from kemp_metrics.io.argoverse.predictions import predictions_from_arrays, write_challenge_submission
+    from kemp_metrics.score.argoverse import score_argoverse
 
     gt, traj, probs = synthetic(rng, n, m, 60)
     cfg = ForecastingConfig.for_dataset("av2")

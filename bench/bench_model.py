@@ -129,7 +129,7 @@ def child_quality(train_shards: Path, test_shards: Path, workdir: Path, minutes:
     """Train the default KEMP-I-LSTM for `minutes`, then kemp-score it and the baseline on held-out data."""
     import shutil
 
-    from kemp_metrics.score import score_womd
+    from kemp_metrics.score.womd import score_womd
     from kemp_model.config import TrainConfig
     from kemp_model.data import ShardDataset
     from kemp_model.losses import kemp_loss

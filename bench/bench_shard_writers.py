@@ -44,7 +44,7 @@ def _writers() -> list[tuple[str, object]]:
     def parquet_none(t: pa.Table, sink: pa.BufferOutputStream) -> None:
         pq.write_table(t, sink, compression="none", use_dictionary=False, write_statistics=False)
 
-    def ipc_with(codec: str | pa.Codec | None):  # noqa: ANN202
+    def ipc_with(codec: str | pa.Codec | None):
         def write(t: pa.Table, sink: pa.BufferOutputStream) -> None:
             with ipc.new_file(sink, t.schema, options=ipc.IpcWriteOptions(compression=codec,
                                                                            use_threads=False)) as w:

@@ -52,7 +52,7 @@ def _generate(workdir: Path, scenarios: int, files: int) -> list[Path]:
     return paths
 
 
-def _timeit(fn, repeat: int = 3) -> tuple[float, float]:  # noqa: ANN001
+def _timeit(fn, repeat: int = 3) -> tuple[float, float]:
     """(Best wall seconds, best CPU seconds of this process) over `repeat` runs, each minimum on its own. CPU
     time is the per-core cost and is far less disturbed than wall time when other processes share the
     machine (it still rises when a process on the sibling hyperthread competes for the core)."""
@@ -148,7 +148,7 @@ def _real_rows(real: Path, n: int, workdir: Path, tmp: Path) -> dict[str, tuple[
     return best
 
 
-def _naive_extract(msg) -> dict:  # noqa: ANN001 - the common pure-Python approach, for comparison
+def _naive_extract(msg) -> dict:
     tracks = []
     for tr in msg.tracks:
         tracks.append([[s.center_x, s.center_y, s.center_z, s.length, s.width, s.height, s.heading,
@@ -294,7 +294,7 @@ def main() -> int:
                 if not p.exists():
                     shutil.copy(files[j % len(files)], p)
                 subset.append(p)
-        rss, secs = _peak_rss_convert(subset, tmp / f"mem{k}")  # noqa: F841 - wall time, for the table
+        rss, secs = _peak_rss_convert(subset, tmp / f"mem{k}")  # secs: wall time, for the table
         mem.append({"files": k, "peak_rss_mb": rss, "seconds": secs})
 
     info = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",

@@ -87,7 +87,7 @@ def generate(workdir: Path, num_files: int, tracks: int, map_points: int) -> Non
         if path.exists():
             continue
 
-        def records(f: int = f):  # noqa: ANN202
+        def records(f: int = f):
             for i in range(f * PER_FILE, (f + 1) * PER_FILE):
                 b = int(base_of[i])
                 # Same-length id swap in the serialized bytes: field 5 (tag 0x2a), 16 bytes.
@@ -144,9 +144,9 @@ def write_predictions(workdir: Path, num_scenarios: int, seed: int = 1) -> tuple
 
 
 def write_submission(workdir: Path, parquet: Path, num_scenarios: int) -> Path:
-    from kemp_metrics.predictions import read_predictions
-    from kemp_metrics.submission import SubmissionMetadata
-    from kemp_metrics.submission import write_submission as write
+    from kemp_metrics.io.womd.predictions import read_predictions
+    from kemp_metrics.io.womd.submission import SubmissionMetadata
+    from kemp_metrics.io.womd.submission import write_submission as write
 
     out = workdir / f"submission-{num_scenarios}.tar.gz"
     if not out.exists():
@@ -195,7 +195,7 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
     sampler.start()
     chunks = {"out": [], "err": []}
 
-    def drain(stream, key: str) -> None:  # noqa: ANN001
+    def drain(stream, key: str) -> None:
         for line in stream:
             chunks[key].append(line)
 
@@ -244,7 +244,7 @@ def best_of(repeat: int, cmd: list[str], inputs: list[str], what: str, env: dict
 LIBRARY_CHILD = r"""
 import json, resource, sys, time
 t0 = time.perf_counter()
-from kemp_metrics.score import score_womd
+from kemp_metrics.score.womd import score_womd
 t1 = time.perf_counter()
 result = score_womd(sys.argv[1], sys.argv[2:], workers=None)
 t2 = time.perf_counter()

@@ -6,7 +6,25 @@ object (scenario, track row, prediction unit) so a failing CLI can print it and 
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "GroundTruthError", "MetricsError", "PredictionError", "SubmissionError"]
+from collections.abc import Sequence
+
+__all__ = ["MAX_LISTED", "ConfigError", "GroundTruthError", "MetricsError", "PredictionError", "SubmissionError",
+           "listed", "listed_rows"]
+
+MAX_LISTED = 5  # offending rows or ids named in one message
+
+
+def listed(items: Sequence, total: int | None = None, limit: int = MAX_LISTED) -> str:
+    """'a, b, c' or 'a, b, c, … (12 in all)' for messages."""
+    total = len(items) if total is None else total
+    shown = ", ".join(str(x) for x in list(items)[:limit])
+    return shown if total <= limit else f"{shown}, … ({total} in all)"
+
+
+def listed_rows(rows: Sequence[int]) -> str:
+    """'row 7' or 'rows 3, 9, 12' (each row once, in order) for messages naming rows of a file."""
+    unique = sorted({int(r) for r in rows})
+    return f"{'row' if len(unique) == 1 else 'rows'} {listed(unique)}"
 
 
 class MetricsError(ValueError):

@@ -19,6 +19,7 @@ horizon, whichever points are written. kemp-score ignores it; kemp-viz marks the
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -26,9 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 
 from kemp_data.io.atomic import atomic_path
+from kemp_data.shards.tracks import iter_scenario_tracks
 from kemp_model.checkpoint import CheckpointError, load_model
 from kemp_model.data import ShardDataset, ShardInfo, make_loader, read_shard_info
 from kemp_model.model import INPUT_COLUMNS, STEP_S, KempModel
@@ -164,8 +168,6 @@ class PredictSummary:
 
 def _track_names(folders: Sequence[str | os.PathLike[str]]) -> dict[tuple[str, int], str]:
     """(scenario id, shard track id) → the dataset's own track id string (Argoverse)."""
-    from kemp_data.shards.tracks import iter_scenario_tracks
-
     names: dict[tuple[str, int], str] = {}
     for folder in folders:
         for st in iter_scenario_tracks(folder):
@@ -205,11 +207,6 @@ def write_predictions(out: str | os.PathLike[str], stream: Iterator[tuple[dict, 
     keyframes: the keyframe future indices of the predictor (`keyframe_steps`), stored as the schema
     metadata ``kemp_keyframe_steps`` (JSON) for kemp-viz; None stores nothing.
     """
-    import json
-
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     start = time.perf_counter()
     out = Path(out)
     if out.exists() and not overwrite:

@@ -31,6 +31,8 @@ import numpy as np
 import torch
 
 from kemp_data.io.atomic import WriteError, atomic_path, write_failure_reason, write_text
+from kemp_metrics.score.argoverse import score_argoverse
+from kemp_metrics.score.womd import score_womd
 from kemp_model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from kemp_model.config import ModelConfig, TrainConfig
 from kemp_model.data import ShardDataset, ShardInfo, make_loader, read_shard_info
@@ -144,29 +146,19 @@ def evaluate(model: KempModel | Sequence[KempModel], folders: Sequence[str | os.
 
 
 def _scorer(info: ShardInfo) -> Callable[[Path, Sequence, np.ndarray], dict[str, float]] | None:
-    """The official metrics of a predictions file by kemp's scorers (None when not installed): WOMD by
+    """The official metrics of a predictions file by kemp's scorers (None where they do not apply): WOMD by
     kemp-score (the summary of the 9 breakdowns), Argoverse by kemp_metrics.argoverse (K = 6; single-agent
     shards only, one target per scenario, as av2 reads several tracks of a scenario as one multi-world
     prediction)."""
     if info.dataset == "womd":
         if info.num_future != 80:
             return None
-        try:
-            from kemp_metrics.score import score_womd
-        except ImportError:
-            return None
-
         def womd(path: Path, folders: Sequence, scenarios: np.ndarray) -> dict[str, float]:
             summary = score_womd(path, list(folders), allow_missing=True).metrics.summary
             return {f"womd_{k}": float(summary[k]) for k in ("min_ade", "min_fde", "miss_rate", "map", "soft_map")
                     if k in summary}
 
         return womd
-    try:
-        from kemp_metrics.argoverse.score import score_argoverse
-    except ImportError:
-        return None
-
     def argoverse(path: Path, folders: Sequence, scenarios: np.ndarray) -> dict[str, float]:
         if len(np.unique(scenarios)) != len(scenarios):
             return {}

@@ -21,6 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+from kemp_data.av1 import CityMaps, read_av1_file
+from kemp_data.av2 import read_av2_scenario
+from kemp_data.io.fs import folder_files
+from kemp_data.shards.folder import scenario_ids
+from kemp_data.shards.manifest import read_manifest, verify_file
+from kemp_data.shards.reader import iter_batches
+from kemp_data.shards.tracks import read_tracks_file
+from kemp_data.womd import read_womd_file
 from kemp_viz import VizError
 from kemp_viz.scene_view import SceneView, map_from_samples, view_from_scene
 
@@ -36,10 +44,6 @@ def _listed(items: Sequence[str], limit: int = 5) -> str:
     return shown if len(items) <= limit else f"{shown}, … ({len(items)} in all)"
 
 
-def _glob(folder: Path, patterns: Sequence[str]) -> list[Path]:
-    return sorted({p for pat in patterns for p in folder.glob(pat) if p.is_file() and not p.name.startswith(".")})
-
-
 def detect_source(source: str | os.PathLike[str]) -> str:
     """'shards', 'womd', 'av1' or 'av2' for a path; VizError when it is none of them."""
     path = Path(source)
@@ -48,11 +52,11 @@ def detect_source(source: str | os.PathLike[str]) -> str:
     if path.is_dir():
         if (path / "manifest.json").is_file():
             return "shards"
-        if _glob(path, AV2_PATTERNS):
+        if folder_files(path, AV2_PATTERNS):
             return "av2"
-        if _glob(path, ("*.csv",)):
+        if folder_files(path, ("*.csv",)):
             return "av1"
-        if _glob(path, WOMD_PATTERNS):
+        if folder_files(path, WOMD_PATTERNS):
             return "womd"
         raise VizError(f"{path}: not a kemp shard folder (no manifest.json) and holds no WOMD TFRecords "
                        f"(*.tfrecord, *.tfrecord-*), Argoverse 1 CSVs or Argoverse 2 scenario_*.parquet files")
@@ -64,19 +68,15 @@ def detect_source(source: str | os.PathLike[str]) -> str:
 
 
 def _iter_womd(path: Path) -> Iterator[SceneView]:
-    from kemp_data.womd import read_womd_file
-
-    files = _glob(path, WOMD_PATTERNS) if path.is_dir() else [path]
+    files = folder_files(path, WOMD_PATTERNS) if path.is_dir() else [path]
     for f in files:
         for rec in read_womd_file(f):
             yield view_from_scene(rec.scene, str(f))
 
 
 def _iter_av1(path: Path, map_dir: str | os.PathLike[str] | None, wanted: set[str] | None) -> Iterator[SceneView]:
-    from kemp_data.av1 import CityMaps, read_av1_file
-
     maps = CityMaps(map_dir) if map_dir is not None else None
-    files = _glob(path, ("*.csv",)) if path.is_dir() else [path]
+    files = folder_files(path, ("*.csv",)) if path.is_dir() else [path]
     if wanted is not None and path.is_dir():  # a sequence's file is named after its id: read only those
         named = [f for f in files if f.stem in wanted]
         files = named if len(named) == len(wanted) else files
@@ -85,9 +85,7 @@ def _iter_av1(path: Path, map_dir: str | os.PathLike[str] | None, wanted: set[st
 
 
 def _iter_av2(path: Path, wanted: set[str] | None) -> Iterator[SceneView]:
-    from kemp_data.av2 import read_av2_scenario
-
-    files = _glob(path, AV2_PATTERNS) if path.is_dir() else [path]
+    files = folder_files(path, AV2_PATTERNS) if path.is_dir() else [path]
     if wanted is not None:
         named = [f for f in files if f.stem.removeprefix("scenario_") in wanted]
         files = named if len(named) == len(wanted) else files
@@ -97,10 +95,6 @@ def _iter_av2(path: Path, wanted: set[str] | None) -> Iterator[SceneView]:
 
 def _iter_shards(folder: Path, wanted: set[str] | None) -> Iterator[SceneView]:
     """Per shard: its ground-truth table, then the samples of the scenarios wanted."""
-    from kemp_data.shards.manifest import read_manifest, verify_file
-    from kemp_data.shards.reader import iter_batches
-    from kemp_data.shards.tracks import read_tracks_file
-
     manifest = read_manifest(folder)
     for index, shard in enumerate(manifest["shards"]):
         tracks_path = verify_file(folder, shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"])
@@ -134,8 +128,6 @@ def _iter_shards(folder: Path, wanted: set[str] | None) -> Iterator[SceneView]:
 
 def _shard_scenario_ids(folder: Path) -> list[str]:
     """The scenario ids of a shard folder's ground-truth tables, in order."""
-    from kemp_data.shards.folder import scenario_ids
-
     return [sid for shard in scenario_ids(folder) for sid in shard]
 
 

@@ -20,7 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
+from kemp_data.io.fs import folder_files
 from kemp_data.io.sniff import sniff
 from kemp_viz import VizError
 from kemp_viz.scene_view import SceneView
@@ -80,7 +84,7 @@ def keyframes_for_count(k: int, num_future: int) -> tuple[int, ...]:
 
 def _files(path: Path) -> list[Path]:
     if path.is_dir():
-        files = sorted(p for p in path.glob("*.parquet") if p.is_file() and not p.name.startswith("."))
+        files = folder_files(path, ["*.parquet"])
         if not files:
             raise VizError(f"{path}: folder holds no *.parquet predictions")
     elif not path.is_file():
@@ -96,8 +100,6 @@ def _files(path: Path) -> list[Path]:
 
 def read_keyframe_steps(path: str | os.PathLike[str]) -> tuple[int, ...] | None:
     """The ``kemp_keyframe_steps`` schema metadata of a predictions file (its first file), or None."""
-    import pyarrow.parquet as pq
-
     schema = pq.read_schema(_files(Path(path))[0])
     raw = (schema.metadata or {}).get(KEYFRAME_STEPS_KEY)
     if raw is None:
@@ -131,10 +133,6 @@ def read_scenario_predictions(path: str | os.PathLike[str], views: Sequence[Scen
     must be a track of the scenario, every trajectory of a length the scenario's horizon allows, and the
     coordinates and scores finite.
     """
-    import pyarrow as pa
-    import pyarrow.compute as pc
-    import pyarrow.parquet as pq
-
     path = Path(path)
     files = _files(path)
     kf = tuple(int(s) for s in keyframe_steps) if keyframe_steps is not None else read_keyframe_steps(path)

@@ -30,16 +30,3 @@ __all__ = [
     "LaneSegment", "VectorMap", "VectorMapError", "find_city_map", "parse_sequence_csv", "read_av1_file",
     "read_vector_map", "scene_from_sequence", "write_vector_map",
 ]
-
-
-def __getattr__(name: str) -> object:
-    """`kemp_data.av1.convert_av1` moved to kemp_data.conversion: the adapter no longer loads the conversion."""
-    if name == "convert_av1":
-        import warnings
-
-        from kemp_data.conversion import convert_av1  # the deprecation alias: ignored by the layer contract
-
-        warnings.warn("kemp_data.av1.convert_av1 moved to kemp_data.conversion.convert_av1 (removed in kemp 0.4)",
-                      DeprecationWarning, stacklevel=2)
-        return convert_av1
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

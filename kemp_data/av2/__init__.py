@@ -24,16 +24,3 @@ __all__ = [
     "find_map_json", "parse_scenario_parquet", "read_av2_scenario", "read_map_json", "scene_from_scenario",
     "write_map_json",
 ]
-
-
-def __getattr__(name: str) -> object:
-    """`kemp_data.av2.convert_av2` moved to kemp_data.conversion: the adapter no longer loads the conversion."""
-    if name == "convert_av2":
-        import warnings
-
-        from kemp_data.conversion import convert_av2  # the deprecation alias: ignored by the layer contract
-
-        warnings.warn("kemp_data.av2.convert_av2 moved to kemp_data.conversion.convert_av2 (removed in kemp 0.4)",
-                      DeprecationWarning, stacklevel=2)
-        return convert_av2
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -40,7 +40,7 @@ def scenario_table(scenario_id: str, tracks: Sequence[TrackRows], *, focal_track
     ts = np.concatenate([np.asarray(tr.timesteps, np.int64) for tr in rows]) if rows else np.zeros(0, np.int64)
     n = len(ts)
 
-    def cat(f) -> np.ndarray:  # noqa: ANN001
+    def cat(f) -> np.ndarray:
         return np.concatenate([np.asarray(f(tr), np.float64) for tr in rows]) if rows else np.zeros(0)
 
     end_ns = start_timestamp_ns + (num_timestamps - 1) * step_ns

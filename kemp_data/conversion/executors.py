@@ -5,34 +5,34 @@ a cluster); either gives the bytes of a one-worker run."""
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
 import queue
 import socket
 import threading
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from kemp_data.conversion.plan import Job
 from kemp_data.conversion.results import ConversionError, WorkerDied
 from kemp_data.conversion.worker import init_worker, write_shard
+from kemp_data.io.pool import WorkerProcesses, start_context
 
 EXECUTORS = ("local", "ray")
+# What the local workers' fork server imports once: the conversion, every adapter, the warmed-up kernels.
+PRELOAD = ("kemp_data.conversion.run", "kemp_data.womd", "kemp_data.av1", "kemp_data.av2",
+           "kemp_data.conversion._warmup")
 
 
 class ProcessExecutor:
     def __init__(self, workers: int, on_progress: Callable[[str, int, int], None]) -> None:
-        # forkserver: workers do not inherit the driver's threads (progress bar, pyarrow pools); its server
-        # imports the pipeline once so that each worker starts warm.
-        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-        if ctx.get_start_method() == "forkserver":
-            ctx.set_forkserver_preload(["kemp_data.conversion.run", "kemp_data.womd", "kemp_data.av1",
-                                        "kemp_data.av2", "kemp_data.conversion._warmup"])
+        # A fork server (workers do not inherit the driver's threads: progress bar, pyarrow pools) that imports
+        # the conversion once, so that each worker starts warm.
+        ctx = start_context("forkserver", preload=PRELOAD)
         self._queue = ctx.Queue()
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker,
-                                         initargs=(self._queue, os.getpid()))
+        self._pool = WorkerProcesses(workers, context=ctx, initializer=init_worker,
+                                     initargs=(self._queue, os.getpid()))
         self._stop = threading.Event()
         self._drain = threading.Thread(target=self._drain_progress, args=(on_progress,), daemon=True)
         self._drain.start()
@@ -60,11 +60,7 @@ class ProcessExecutor:
             raise WorkerDied("a worker process died (killed, or out of memory?)") from None
 
     def close(self, *, abort: bool) -> None:
-        if abort:
-            for p in list(getattr(self._pool, "_processes", {}).values()):
-                with contextlib.suppress(Exception):
-                    p.terminate()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool.close(abort=abort)
         self._stop.set()
         self._drain.join(timeout=2)
         with contextlib.suppress(Exception):
@@ -113,7 +109,7 @@ class RayExecutor:
                     raise ConversionError(f"cannot reach the Ray cluster at {address}: {why}")
             try:
                 ray.init(**kwargs)
-            except Exception as exc:  # noqa: BLE001 - Ray raises many kinds; the user needs the message
+            except Exception as exc:  # Ray raises many kinds; the user needs the message
                 first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
                 if address:
                     raise ConversionError(f"cannot reach the Ray cluster at {address}: {first}") from None

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 from kemp_data import __version__
 from kemp_data.conversion.results import ConversionError
-from kemp_data.io.fs import as_input, expand_url, input_identity, input_size, is_url
+from kemp_data.io.fs import as_input, expand_url, folder_files, input_identity, input_size, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import samples_file, tracks_file
@@ -54,7 +54,7 @@ def expand_inputs(inputs: Sequence[str | os.PathLike[str]], patterns: Sequence[s
             continue
         p = Path(item)
         if p.is_dir():
-            found = [f for pat in patterns for f in p.glob(pat) if f.is_file() and not f.name.startswith(".")]
+            found = folder_files(p, patterns)
             if not found:
                 raise ConversionError(f"{p}: no input files matching {', '.join(patterns)}")
             files.update(found)

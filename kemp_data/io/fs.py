@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO, TypeVar
 
+import google_crc32c
+
 T = TypeVar("T")
 
 InputPath = Path | str  # a local path, or a URL
@@ -115,6 +117,14 @@ def input_identity(path: InputPath) -> str:
     return str(path) if is_url(path) else str(Path(path).resolve())
 
 
+def folder_files(folder: str | os.PathLike[str], patterns: Sequence[str]) -> list[Path]:
+    """The files of a local folder whose paths match any of `patterns` (globs relative to the folder, e.g.
+    ``*.tfrecord-*`` or ``*/scenario_*.parquet``), hidden files left out; sorted, unique. `expand_url` is
+    the same for a URL."""
+    root = Path(folder)
+    return sorted({f for pat in patterns for f in root.glob(pat) if f.is_file() and not f.name.startswith(".")})
+
+
 def expand_url(url: str, patterns: Sequence[str]) -> list[str]:
     """The URL if it is a file; the files of the folder it names whose names match `patterns`; or the
     matches of a glob URL (gs://bucket/womd/training.tfrecord-*). Sorted URLs with the same protocol prefix."""
@@ -150,8 +160,6 @@ def input_version(path: InputPath) -> str | None:
 
 def input_crc32c(path: InputPath, start: int = 0, end: int | None = None) -> str:
     """CRC-32C (hex) of the bytes [start, end) of a file (the whole file by default), read in 4 MB chunks."""
-    import google_crc32c
-
     c = google_crc32c.Checksum()
     with open_input(path) as f:
         f.seek(start)

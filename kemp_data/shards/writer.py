@@ -215,7 +215,7 @@ class ShardWriter:
             if writer is not None:
                 try:
                     writer.close()
-                except Exception:  # noqa: BLE001 - cleaning up after the real error
+                except Exception:  # cleaning up after the real error
                     pass
         if self._tmp.exists():
             self._tmp.unlink()

@@ -52,8 +52,8 @@ def _unaligned_load(ll_type: ir.Type, nb_type: types.Type) -> Any:
     unaligned load (no bounds check: the caller has checked that the bytes are inside the message)."""
 
     @intrinsic
-    def load(typingctx, arr, pos):  # noqa: ANN001, ANN202, ARG001 - numba intrinsic protocol
-        def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202, ARG001
+    def load(typingctx, arr, pos):  # numba intrinsic protocol
+        def codegen(context, builder, sig, args):
             data = context.make_array(sig.args[0])(context, builder, args[0]).data
             ptr = builder.bitcast(builder.gep(data, [args[1]]), ll_type.as_pointer())
             return builder.load(ptr, align=1, typ=ll_type)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+from google.protobuf.message import DecodeError
 
 from kemp_data.io.fs import InputPath, as_input
 from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
@@ -26,6 +27,9 @@ from kemp_data.scene import (
     Tracks,
     TrafficSignals,
 )
+from kemp_data.womd._wire import decode_scenario_arrays
+from kemp_data.womd.proto import parse_scenario
+from kemp_data.womd.tf_example import scene_from_tf_example
 
 Decoder = Literal["numba", "protobuf"]
 
@@ -266,12 +270,8 @@ def decode_scenario(payload: bytes, decoder: Decoder = "numba", *, tracks_only: 
     fraction of the cost, since the map is most of a scenario's bytes.
     """
     if decoder == "numba":
-        from kemp_data.womd._wire import decode_scenario_arrays
-
         return scene_from_arrays(decode_scenario_arrays(payload, tracks_only))
     if decoder == "protobuf":
-        from kemp_data.womd.proto import parse_scenario
-
         msg = parse_scenario(payload)
         if tracks_only:
             msg.ClearField("map_features")
@@ -306,10 +306,6 @@ def read_womd_file(
     Files of the tf.Example release are recognised and converted too (`kemp_data.womd.tf_example`);
     `stats.payload_format` says which format a file held.
     """
-    from google.protobuf.message import DecodeError
-
-    from kemp_data.womd.tf_example import scene_from_tf_example
-
     path = as_input(path)
     stats = stats if stats is not None else ReadStats()
     for rec in read_tfrecord(path, skip_corrupt=skip_corrupt, stats=stats, span=span):

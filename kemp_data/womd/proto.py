@@ -41,7 +41,7 @@ def message_class(name: str) -> Any:
     return _get_message_class(_pool().FindMessageTypeByName(f"{PACKAGE}.{name}"))
 
 
-def Scenario() -> Any:  # noqa: N802 - reads like the message constructor it returns
+def Scenario() -> Any:  # reads like the message constructor it returns
     return message_class("Scenario")()
 
 

@@ -8,10 +8,12 @@ crosswalk, a speed bump, a driveway, stop signs), agents of every type driving o
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from kemp_data.io.tfrecord import write_tfrecord
 from kemp_data.womd.proto import message_class
 
 NUM_STEPS = 91
@@ -180,9 +182,5 @@ def make_scenario(seed: int, *, num_tracks: int = 80, num_map_points: int = 20_0
 
 def write_synthetic_file(path: Any, seeds: list[int], **kwargs: Any) -> int:
     """Write one TFRecord file with a synthetic scenario per seed. Returns the bytes written."""
-    from pathlib import Path
-
-    from kemp_data.io.tfrecord import write_tfrecord
-
     write_tfrecord(path, (make_scenario(s, **kwargs).SerializeToString() for s in seeds), overwrite=True)
     return Path(path).stat().st_size

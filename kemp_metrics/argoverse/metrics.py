@@ -5,7 +5,7 @@ Input form
 One row per scored agent: ``Forecasts`` holds its M predicted trajectories (padded to the most modes of any
 agent, ``num_modes`` saying how many are real) and optionally their probabilities; ``GroundTruthFutures``
 holds the agent's future in the same row. Everything is in the world (city) frame, metres. The metrics
-never read files (`kemp_metrics.argoverse.score` does).
+never read files (`kemp_metrics.io.argoverse` does).
 
 Multi-world (AV2 2023+): ``WorldForecasts`` pools the scored actors of every scenario; scenario ``s`` owns
 actor rows ``scenario_offsets[s]:scenario_offsets[s + 1]``, and world ``w`` of a scenario is slot ``w`` of
@@ -14,15 +14,13 @@ each of its actors, with one probability per (scenario, world).
 
 from __future__ import annotations
 
-import os
-from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from kemp_metrics.argoverse import _kernels as K
 from kemp_metrics.argoverse.config import ForecastingConfig
+from kemp_metrics.argoverse.reference import point_in_polygon
 from kemp_metrics.errors import GroundTruthError, MetricsError, PredictionError
 
 __all__ = [
@@ -209,23 +207,6 @@ class DrivableRaster:
         object.__setattr__(self, "image_T_city", se2)
         object.__setattr__(self, "drivable", np.ascontiguousarray(mask == 1.0))
 
-    @staticmethod
-    def from_map_dir(map_dir: str | os.PathLike[str], city: str) -> DrivableRaster:
-        """``{CITY}_{ID}_driveable_area_mat_*.npy`` and ``{CITY}_{ID}_npyimage_to_city_se2_*.npy`` from the AV1
-        ``map_files`` folder (PIT 10314, MIA 10316)."""
-        folder = Path(map_dir)
-        found = {}
-        for kind in ("driveable_area_mat", "npyimage_to_city_se2"):
-            files = sorted(folder.glob(f"{city}_*_{kind}_*.npy"))
-            if len(files) != 1:
-                raise GroundTruthError(f"{folder}: {len(files)} files {city}_<ID>_{kind}_<date>.npy; expected one "
-                                       f"(the AV1 map_files of city {city})")
-            try:
-                found[kind] = np.load(files[0], allow_pickle=False)
-            except (OSError, ValueError) as exc:
-                raise GroundTruthError(f"{files[0]}: not a readable .npy file ({exc})") from None
-        return DrivableRaster(found["driveable_area_mat"], found["npyimage_to_city_se2"])
-
     def is_drivable(self, points: np.ndarray) -> np.ndarray:
         """(N, 2) city x, y → (N,) bool, exactly as argoverse-api's get_raster_layer_points_boolean."""
         city = np.round(np.asarray(points, dtype=np.float64)[:, :2]).astype(np.int64)
@@ -310,33 +291,8 @@ class DrivablePolygons:
                             ("ring_box", box)):
             object.__setattr__(self, name, value)
 
-    @staticmethod
-    def from_map_features(maps: Sequence, unit_set: np.ndarray | None = None) -> DrivablePolygons:
-        """One polygon set per `kemp_data.scene.MapFeatures`: its DRIVABLE_AREA features (x, y).
-
-        unit_set defaults to agent i ↔ map i.
-        """
-        from kemp_data.scene import MapKind
-
-        points, rings, sets = [], [0], [0]
-        for mf in maps:
-            for i in np.flatnonzero(mf.kind == int(MapKind.DRIVABLE_AREA)):
-                p = mf.points[mf.point_offsets[i] : mf.point_offsets[i + 1], :2]
-                if len(p) >= 2 and np.array_equal(p[0], p[-1]):
-                    p = p[:-1]  # a repeated closing vertex is not needed (rings are implicitly closed)
-                if len(p) < 3:
-                    continue
-                points.append(p)
-                rings.append(rings[-1] + len(p))
-            sets.append(len(rings) - 1)
-        pts = np.concatenate(points) if points else np.zeros((0, 2))
-        return DrivablePolygons(pts, np.array(rings, np.int64), np.array(sets, np.int64),
-                                np.arange(len(maps)) if unit_set is None else unit_set)
-
     def is_drivable(self, points: np.ndarray, set_index: int) -> np.ndarray:
         """(N, 2) → (N,) bool for one polygon set (numpy, for checks and plots)."""
-        from kemp_metrics.argoverse.reference import point_in_polygon
-
         pts = np.asarray(points, dtype=np.float64)
         out = np.zeros(len(pts), np.bool_)
         for r in range(self.set_offsets[set_index], self.set_offsets[set_index + 1]):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from kemp_metrics.errors import PredictionError
-from kemp_metrics.womd.metrics import GroundTruth, Predictions
+from kemp_metrics.womd.types import GroundTruth, Predictions
 
 __all__ = ["OP_INPUT_NAMES", "to_op_inputs"]
 

@@ -18,6 +18,7 @@ from kemp_metrics.womd.trajectory_type import (
     classify_track,
     merge_right_u_turn,
 )
+from kemp_metrics.womd.types import BREAKDOWN_TYPES, OBJECT_TYPE_NAMES, BreakdownMetrics
 
 __all__ = [
     "aggregate",
@@ -308,8 +309,6 @@ def evaluate_units(gt, preds, cfg: MotionMetricsConfig) -> dict:
 # ---------------------------------------------------------------- §7 aggregation
 def aggregate(per, raw: dict, preds, cfg: MotionMetricsConfig):
     """Breakdowns with plain loops (spec §3.5, §4, §5.3–5.4, §6.4, §7)."""
-    from kemp_metrics.womd.metrics import BREAKDOWN_TYPES, OBJECT_TYPE_NAMES, BreakdownMetrics
-
     result = []
     for t in BREAKDOWN_TYPES:
         units = [i for i in range(len(per.object_type)) if per.object_type[i] == t]

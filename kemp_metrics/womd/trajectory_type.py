@@ -12,6 +12,7 @@ from enum import IntEnum
 import numpy as np
 
 from kemp_metrics.errors import GroundTruthError
+from kemp_metrics.womd import _kernels
 from kemp_metrics.womd.config import TrajectoryRules
 
 __all__ = [
@@ -115,8 +116,6 @@ def classify_tracks(
     states: (T, S, 7) float32/float64; valid: (T, S) bool. Returns (T,) int8 of `TrajectoryType`
     values, `UNDEFINED` (-1) where undefined. RIGHT_U_TURN is *not* merged here.
     """
-    from kemp_metrics.womd import _kernels
-
     states = np.asarray(states)
     valid = np.asarray(valid)
     if states.ndim != 3 or states.shape[2] != 7 or states.dtype not in (np.float32, np.float64):

@@ -13,20 +13,20 @@ from click.testing import CliRunner, Result
 from kemp_cli.score import main
 from kemp_data.av1.synthetic import write_synthetic_sequences
 from kemp_data.av2.synthetic import write_synthetic_split
-from kemp_metrics.argoverse.ground_truth import iter_argoverse_ground_truth
-from kemp_metrics.argoverse.predictions import (
+from kemp_metrics.io.argoverse.ground_truth import iter_argoverse_ground_truth
+from kemp_metrics.io.argoverse.predictions import (
     predictions_from_arrays,
     write_argoverse_parquet,
     write_challenge_submission,
 )
-from kemp_metrics.argoverse.score import score_argoverse
+from kemp_metrics.score.argoverse import score_argoverse
 
 
 def run(*args: object) -> Result:
     return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 
-def _predictions(dataset: str, gt: Path, task: str = "single"):  # noqa: ANN202
+def _predictions(dataset: str, gt: Path, task: str = "single"):
     rng = np.random.default_rng(0)
     t = 30 if dataset == "av1" else 60
     sids, tids, trajs, probs = [], [], [], []

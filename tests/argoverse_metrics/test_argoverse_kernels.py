@@ -72,7 +72,7 @@ def test_single_agent_matches_reference(seed: int, variant: str) -> None:
 @given(seed=st.integers(0, 2**32 - 1), u=st.integers(1, 6), m=st.integers(1, 7), t=st.integers(1, 12),
        k=st.integers(1, 8), ties=st.booleans(), zeros=st.booleans(), with_probs=st.booleans(),
        threshold=st.floats(0.0, 10.0))
-def test_single_agent_hypothesis(seed, u, m, t, k, ties, zeros, with_probs, threshold) -> None:  # noqa: ANN001
+def test_single_agent_hypothesis(seed, u, m, t, k, ties, zeros, with_probs, threshold) -> None:
     rng = np.random.default_rng(seed)
     traj, gt, probs, n = random_single(rng, u, m, t, ties=ties, zeros=zeros, scale=1.0)
     horizon = int(rng.integers(1, t + 1))

@@ -29,15 +29,15 @@ from kemp_metrics.argoverse import (
     compute_multi_world_metrics,
     trajectory_errors,
 )
-from kemp_metrics.argoverse.ground_truth import iter_argoverse_ground_truth
-from kemp_metrics.argoverse.predictions import (
+from kemp_metrics.errors import PredictionError
+from kemp_metrics.io.argoverse.ground_truth import iter_argoverse_ground_truth
+from kemp_metrics.io.argoverse.predictions import (
     ArgoversePredictions,
     predictions_from_arrays,
     read_challenge_submission,
     write_challenge_submission,
 )
-from kemp_metrics.argoverse.score import score_argoverse
-from kemp_metrics.errors import PredictionError
+from kemp_metrics.score.argoverse import score_argoverse
 
 pytestmark = pytest.mark.parity
 

@@ -12,7 +12,8 @@ import pyarrow.parquet as pq
 import pytest
 from strict import require_module
 
-from kemp_metrics.argoverse.predictions import (
+from kemp_metrics.errors import PredictionError
+from kemp_metrics.io.argoverse.predictions import (
     predictions_from_arrays,
     read_argoverse_parquet,
     read_argoverse_predictions,
@@ -21,7 +22,6 @@ from kemp_metrics.argoverse.predictions import (
     write_av1_h5,
     write_challenge_submission,
 )
-from kemp_metrics.errors import PredictionError
 
 AGENT = "00000000-0000-0000-0000-000000012345"
 
@@ -40,7 +40,7 @@ def _av2_preds(rng: np.random.Generator, n_scen: int = 3, tracks: int = 2, m: in
     return predictions_from_arrays("av2", sids, tids, traj, p)
 
 
-def _same(a, b) -> None:  # noqa: ANN001
+def _same(a, b) -> None:
     assert a.scenario_ids == b.scenario_ids and a.track_ids == b.track_ids
     np.testing.assert_array_equal(a.agent_scenario, b.agent_scenario)
     np.testing.assert_array_equal(a.num_modes, b.num_modes)
@@ -252,7 +252,7 @@ def test_challenge_submission_column_check(tmp_path: Path) -> None:
 ], ids=["5-probs-6-modes", "2-probs-1-mode"])
 def test_predictions_from_arrays_refuses_mismatched_probabilities(probabilities: np.ndarray, match: str) -> None:
     """As av2's own API does (ValueError): an IndexError and a silent acceptance before."""
-    from kemp_metrics.argoverse.predictions import predictions_from_arrays
+    from kemp_metrics.io.argoverse.predictions import predictions_from_arrays
 
     modes = probabilities.shape[1] + 1 if probabilities.shape[1] == 5 else 1
     traj = np.zeros((1, modes, 60, 2))

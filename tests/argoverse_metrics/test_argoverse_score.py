@@ -14,10 +14,11 @@ from kemp_data.av1.synthetic import write_synthetic_sequences
 from kemp_data.av2.synthetic import write_synthetic_split
 from kemp_data.conversion import convert_av1, convert_av2
 from kemp_metrics.argoverse import ForecastingConfig, reference
-from kemp_metrics.argoverse.ground_truth import iter_argoverse_ground_truth
-from kemp_metrics.argoverse.predictions import ArgoversePredictions, predictions_from_arrays, write_argoverse_parquet
-from kemp_metrics.argoverse.score import format_table, score_argoverse, write_json, write_per_agent
 from kemp_metrics.errors import GroundTruthError, PredictionError
+from kemp_metrics.io.argoverse.ground_truth import iter_argoverse_ground_truth
+from kemp_metrics.io.argoverse.predictions import ArgoversePredictions, predictions_from_arrays, write_argoverse_parquet
+from kemp_metrics.score.argoverse import score_argoverse
+from kemp_metrics.score.report import format_table, write_json, write_per_agent
 
 AV1_KEYS = ["k", "min_ade", "min_fde", "miss_rate", "brier_min_fde", "brier_min_ade", "p_min_ade", "p_min_fde",
             "p_miss_rate", "dac", "num_objects"]
@@ -133,7 +134,7 @@ def test_row_order_does_not_matter(tmp_path: Path, av1_raw: list[Path]) -> None:
         score_argoverse(tmp_path / "s.parquet", av1_raw, dataset="av1").to_dict()
 
 
-def _subset(preds: ArgoversePredictions, keep: np.ndarray, *, track_ids=None) -> ArgoversePredictions:  # noqa: ANN001
+def _subset(preds: ArgoversePredictions, keep: np.ndarray, *, track_ids=None) -> ArgoversePredictions:
     return predictions_from_arrays(preds.dataset, [preds.scenario_ids[preds.agent_scenario[i]] for i in keep],
                                    track_ids if track_ids is not None else [preds.track_ids[i] for i in keep],
                                    preds.trajectories[keep], preds.probabilities[keep], preds.num_modes[keep])

@@ -53,7 +53,7 @@ def test_converts_the_real_folder(real_av1_dir: Path, tmp_path: Path) -> None:
     ("all-observed", lambda n, s: n > 16),
     ("all", lambda n, s: n > 16),
 ], ids=["agent", "all-observed", "all"])
-def test_targets_option(real_av1_dir: Path, tmp_path: Path, targets: str, check) -> None:  # noqa: ANN001
+def test_targets_option(real_av1_dir: Path, tmp_path: Path, targets: str, check) -> None:
     out = tmp_path / "out"
     r = run("av1", real_av1_dir, "--out", out, "--targets", targets, "-q")
     assert r.exit_code == 0, r.output

@@ -107,7 +107,7 @@ BAD = [
 
 
 @pytest.mark.parametrize(("edit", "message"), [(e, m) for _, e, m in BAD], ids=[n for n, _, _ in BAD])
-def test_bad_csv_is_refused_naming_the_file(tmp_path: Path, edit, message: str) -> None:  # noqa: ANN001
+def test_bad_csv_is_refused_naming_the_file(tmp_path: Path, edit, message: str) -> None:
     path = write_lines(tmp_path / "13.csv", edit(tiny_csv_lines()))
     with pytest.raises(Av1FormatError, match=rf"^{re.escape(str(path))}: .*{message}") as info:
         parse_sequence_csv(path)

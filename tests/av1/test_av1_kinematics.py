@@ -112,7 +112,7 @@ def test_first_step_of_a_run_uses_the_forward_difference_within_the_history() ->
 
 
 @st.composite
-def tracks(draw):  # noqa: ANN001, ANN201
+def tracks(draw):
     a = draw(st.integers(1, 4))
     t = draw(st.sampled_from([20, 50]))
     seed = draw(st.integers(0, 2**31 - 1))
@@ -126,7 +126,7 @@ def tracks(draw):  # noqa: ANN001, ANN201
 
 @settings(max_examples=150, deadline=None)
 @given(tracks())
-def test_matches_the_plain_loop_oracle(case) -> None:  # noqa: ANN001
+def test_matches_the_plain_loop_oracle(case) -> None:
     xy, valid, ts, min_speed, w = case
     vel, head = derive_velocity_heading(xy, valid, ts, CUR, min_speed, w)
     ovel, ohead = oracle(xy, valid, ts, CUR, min_speed, w)
@@ -136,7 +136,7 @@ def test_matches_the_plain_loop_oracle(case) -> None:  # noqa: ANN001
 
 @settings(max_examples=60, deadline=None)
 @given(tracks(), st.integers(0, 2**31 - 1))
-def test_history_never_depends_on_the_future(case, seed: int) -> None:  # noqa: ANN001
+def test_history_never_depends_on_the_future(case, seed: int) -> None:
     xy, valid, ts, min_speed, w = case
     if valid.shape[1] <= CUR + 1:
         return

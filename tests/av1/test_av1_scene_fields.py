@@ -16,7 +16,7 @@ from kemp_data.shards.tracks import ScenarioTracks, TracksWriter, read_tracks_fi
 
 
 @pytest.fixture
-def scene(tmp_path: Path):  # noqa: ANN201
+def scene(tmp_path: Path):
     return read_av1_file(write_lines(tmp_path / "1.csv", tiny_csv_lines()))
 
 
@@ -30,12 +30,12 @@ def scene(tmp_path: Path):  # noqa: ANN201
     ({"track_category": np.zeros(3, np.int64)}, "track_category is int64"),
 ], ids=["short_names", "duplicate_names", "list_names", "short_types", "short_category", "bad_category",
         "category_dtype"])
-def test_track_labels_are_validated(scene, change: dict, message: str) -> None:  # noqa: ANN001
+def test_track_labels_are_validated(scene, change: dict, message: str) -> None:
     with pytest.raises(SceneError, match=message):
         dataclasses.replace(scene, **change)
 
 
-def test_labels_may_be_absent(scene) -> None:  # noqa: ANN001
+def test_labels_may_be_absent(scene) -> None:
     bare = dataclasses.replace(scene, track_names=(), track_source_types=(), track_category=np.zeros(0, np.int8))
     assert ScenarioTracks.from_scene(bare).track_name == ()
 
@@ -47,7 +47,7 @@ def test_lane_flags_default_to_zero_and_are_checked() -> None:
         bad.validate("x")
 
 
-def test_tracks_files_without_the_name_column_still_read(scene, tmp_path: Path) -> None:  # noqa: ANN001
+def test_tracks_files_without_the_name_column_still_read(scene, tmp_path: Path) -> None:
     path = tmp_path / "tracks-00000-of-00001.parquet"
     with TracksWriter(path) as w:
         w.write(ScenarioTracks.from_scene(scene))

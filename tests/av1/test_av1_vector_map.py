@@ -60,7 +60,7 @@ OFFICIAL_EXAMPLE = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-def _lane(i: int, pts, **kw) -> LaneSegment:  # noqa: ANN001
+def _lane(i: int, pts, **kw) -> LaneSegment:
     d = dict(has_traffic_control=False, turn_direction="NONE", is_intersection=False, l_neighbor_id=None,
              r_neighbor_id=None, predecessors=None, successors=None)
     d.update(kw)
@@ -149,7 +149,7 @@ BAD_MAPS = [
 
 
 @pytest.mark.parametrize(("edit", "message"), [(e, m) for _, e, m in BAD_MAPS], ids=[n for n, _, _ in BAD_MAPS])
-def test_bad_maps_are_refused_naming_the_file(tmp_path: Path, edit, message: str) -> None:  # noqa: ANN001
+def test_bad_maps_are_refused_naming_the_file(tmp_path: Path, edit, message: str) -> None:
     path = tmp_path / "pruned_argoverse_PIT_10314_vector_map.xml"
     path.write_text(edit(OFFICIAL_EXAMPLE))
     assert path.read_text() != OFFICIAL_EXAMPLE
@@ -174,7 +174,7 @@ def brute_force(boxes: np.ndarray, q: tuple[float, float, float, float]) -> np.n
 
 
 @st.composite
-def boxes_and_queries(draw):  # noqa: ANN001, ANN201
+def boxes_and_queries(draw):
     rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
     n = draw(st.integers(0, 300))
     lo = rng.uniform(-500, 500, (n, 2))
@@ -190,7 +190,7 @@ def boxes_and_queries(draw):  # noqa: ANN001, ANN201
 
 @settings(max_examples=80, deadline=None)
 @given(boxes_and_queries())
-def test_grid_index_equals_a_scan_of_every_box(case) -> None:  # noqa: ANN001
+def test_grid_index_equals_a_scan_of_every_box(case) -> None:
     boxes, queries, cell = case
     index = GridIndex.build(boxes, cell)
     for q in queries:

@@ -20,7 +20,7 @@ def reference_map(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def straight_track(track_id: str, steps, *, object_type: str = "vehicle", category: int = 1,  # noqa: ANN001
+def straight_track(track_id: str, steps, *, object_type: str = "vehicle", category: int = 1,
                    x0: float = 0.0, vx: float = 5.0):
     from kemp_data.av2.writer import TrackRows
 

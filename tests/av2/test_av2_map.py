@@ -33,7 +33,7 @@ LEFT = np.array([[0.0, 3.8, 1.0], [10.0, 3.8, 1.0], [20.0, 3.8, 1.0]])
 RIGHT = np.array([[0.0, 0.0, 1.0], [20.0, 0.0, 1.0]])
 
 
-def lane(i: int, **kw) -> dict:  # noqa: ANN003
+def lane(i: int, **kw) -> dict:
     args = {"left": LEFT + [0, 10 * i, 0], "right": RIGHT + [0, 10 * i, 0]}
     args.update(kw)
     return lane_segment_dict(i, args.pop("left"), args.pop("right"), **args)
@@ -117,7 +117,7 @@ def test_pedestrian_crossings_are_optional(tmp_path: Path) -> None:
     assert read_map_json(path).num_features == 1
 
 
-def _map_text(**edits) -> str:  # noqa: ANN003
+def _map_text(**edits) -> str:
     d = json.loads(json.dumps({"drivable_areas": {}, "lane_segments": {"7": lane(7)}, "pedestrian_crossings": {}}))
     for path, value in edits.items():
         node = d
@@ -157,7 +157,7 @@ BAD = [
 
 
 @pytest.mark.parametrize(("make", "message"), [(m, e) for _, m, e in BAD], ids=[n for n, _, _ in BAD])
-def test_bad_maps_are_refused_naming_the_file(tmp_path: Path, make, message: str) -> None:  # noqa: ANN001
+def test_bad_maps_are_refused_naming_the_file(tmp_path: Path, make, message: str) -> None:
     path = tmp_path / "log_map_archive_x.json"
     path.write_text(make())
     with pytest.raises(Av2MapError, match=rf"^{re.escape(str(path))}: .*{message}") as info:

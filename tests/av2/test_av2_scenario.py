@@ -31,13 +31,13 @@ def write(folder: Path, table: pa.Table, *, with_map: bool = True) -> Path:
     return path
 
 
-def basic_tracks():  # noqa: ANN201
+def basic_tracks():
     return [straight_track("100", range(110), category=3), straight_track("AV", range(110)),
             straight_track("7", [3, 4, 8, 9, 50, 51, 109], object_type="pedestrian", category=0, x0=30.0),
             straight_track("55", range(20, 100), object_type="cyclist", category=2, x0=-20.0)]
 
 
-def basic_table(**kw) -> pa.Table:  # noqa: ANN003
+def basic_table(**kw) -> pa.Table:
     return scenario_table(SID, basic_tracks(), focal_track_id="100", city="miami", **kw)
 
 
@@ -130,12 +130,12 @@ def test_dictionary_encoded_strings_and_row_order(tmp_path: Path) -> None:
         np.testing.assert_array_equal(getattr(d.tracks, name), getattr(p.tracks, name))
 
 
-def _set(table: pa.Table, name: str, values) -> pa.Table:  # noqa: ANN001
+def _set(table: pa.Table, name: str, values) -> pa.Table:
     i = table.schema.get_field_index(name)
     return table.set_column(i, name, pa.array(values) if not isinstance(values, pa.Array) else values)
 
 
-def _edit_row(name: str, row: int, value):  # noqa: ANN001, ANN202
+def _edit_row(name: str, row: int, value):
     def f(t: pa.Table) -> pa.Table:
         v = t.column(name).to_pylist()
         v[row] = value
@@ -164,7 +164,7 @@ BAD = [
 
 
 @pytest.mark.parametrize(("edit", "message"), [(e, m) for _, e, m in BAD], ids=[n for n, _, _ in BAD])
-def test_bad_parquet_is_refused_naming_the_file(tmp_path: Path, edit, message: str) -> None:  # noqa: ANN001
+def test_bad_parquet_is_refused_naming_the_file(tmp_path: Path, edit, message: str) -> None:
     path = write(tmp_path / SID, edit(basic_table()))
     with pytest.raises(Av2FormatError, match=rf"^{re.escape(str(path))}: .*{message}") as info:
         read_av2_scenario(tmp_path / SID)

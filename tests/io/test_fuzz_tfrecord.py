@@ -328,7 +328,7 @@ def scenario_payloads() -> list[bytes]:
             for s in range(4)]
 
 
-def _run_cli(*args: str | Path):  # noqa: ANN202
+def _run_cli(*args: str | Path):
     from click.testing import CliRunner
 
     from kemp_cli.preprocess import main

@@ -7,7 +7,7 @@ from pathlib import Path
 TORCH_MISSING = "torch is not installed (the optional 'model' extra: pip install 'kemp[model]')"
 
 
-def tiny_model_config(variant: str = "KEMP-I-LSTM", k: int | None = None, **kw):  # noqa: ANN201
+def tiny_model_config(variant: str = "KEMP-I-LSTM", k: int | None = None, **kw):
     from kemp_model.config import ModelConfig
 
     base = {"hidden_size": 16, "num_modes": 3, "max_neighbors": 8, "max_map_segments": 16, "num_mcg_blocks": 1}
@@ -16,7 +16,7 @@ def tiny_model_config(variant: str = "KEMP-I-LSTM", k: int | None = None, **kw):
 
 def train_tiny(shards: Path, run_dir: Path, variant: str = "KEMP-I-LSTM", k: int | None = None, *,
                steps: int = 4, resume: bool = False, val: tuple[Path, ...] = (), model_kw: dict | None = None,
-               **train_kw):  # noqa: ANN201
+               **train_kw):
     """A few steps of a tiny model on the shards (quiet)."""
     from kemp_model.config import TrainConfig
     from kemp_model.train import train

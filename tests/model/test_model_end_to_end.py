@@ -16,9 +16,9 @@ import pyarrow.parquet as pq  # noqa: E402
 from click.testing import CliRunner, Result  # noqa: E402
 from model_cases import argoverse_shards, train_tiny  # noqa: E402
 
-import kemp_metrics.argoverse.predictions as argoverse  # noqa: E402
-import kemp_metrics.predictions as predictions_reader  # noqa: E402
-import kemp_metrics.score as score  # noqa: E402
+import kemp_metrics.io.argoverse.predictions as argoverse  # noqa: E402
+import kemp_metrics.io.womd.predictions as predictions_reader  # noqa: E402
+import kemp_metrics.score.womd as score  # noqa: E402
 from kemp_cli.predict import main as predict_main  # noqa: E402
 from kemp_cli.train import main as train_main  # noqa: E402
 from kemp_data.shards.reader import read_all  # noqa: E402
@@ -135,7 +135,7 @@ def test_argoverse_train_and_predict(tmp_path: Path, dataset: str, future: int) 
 # ------------------------------------------------------------------------------------------------
 # The commands
 # ------------------------------------------------------------------------------------------------
-def invoke(main, *args: object) -> Result:  # noqa: ANN001
+def invoke(main, *args: object) -> Result:
     return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 

@@ -23,7 +23,7 @@ from kemp_model.model import Prediction  # noqa: E402
 LOG_2PI = math.log(2 * math.pi)
 
 
-def t(x) -> torch.Tensor:  # noqa: ANN001
+def t(x) -> torch.Tensor:
     return torch.tensor(x, dtype=torch.float64)
 
 

@@ -18,7 +18,7 @@ CASES = [(v, k) for v in ("KEMP-I-LSTM", "KEMP-I-MLP", "KEMP-S") for k in (0, 1,
 IDS = [f"{v}-k{k}" for v, k in CASES]
 
 
-def run(variant: str, k: int, batch: dict, **kw):  # noqa: ANN201
+def run(variant: str, k: int, batch: dict, **kw):
     torch.manual_seed(0)
     cfg = tiny_model_config(variant, k, **kw)
     model = KempModel(cfg)

@@ -97,7 +97,7 @@ def test_run_directory_logs_and_validation(tmp_path: Path, womd_shards: Path) ->
     val = [e for e in events if e["event"] == "val"][-1]
     assert val["samples"] == 12 and val["min_ade"] > 0 and 0 <= val["miss_rate"] <= 1
     assert result.last_val["min_ade"] == val["min_ade"]
-    import kemp_metrics.score  # noqa: F401 - kemp's own module: a broken import fails
+    import kemp_metrics.score.womd  # noqa: F401 - kemp's own module: a broken import fails
     assert 0 <= val["womd_map"] <= 1 and val["womd_min_ade"] > 0
 
 

@@ -91,7 +91,7 @@ def test_argoverse_urls_are_refused_clearly(tmp_path: Path) -> None:
 class _FlakyFile:
     """A remote file that loses the network after `ok` bytes."""
 
-    def __init__(self, f, ok: int) -> None:  # noqa: ANN001
+    def __init__(self, f, ok: int) -> None:
         self._f, self._left = f, ok
 
     def read(self, n: int = -1) -> bytes:
@@ -124,7 +124,7 @@ def test_network_lost_mid_file_names_the_url(tmp_path: Path) -> None:
         def _strip_protocol(cls, path: str) -> str:
             return super()._strip_protocol(path.removeprefix("kemp-flaky://"))
 
-        def _open(self, path: str, mode: str = "rb", **kwargs):  # noqa: ANN003, ANN202
+        def _open(self, path: str, mode: str = "rb", **kwargs):
             return _FlakyFile(super()._open(path, mode, **kwargs), ok=1000)
 
     fsspec.register_implementation("kemp-flaky", Flaky, clobber=True)

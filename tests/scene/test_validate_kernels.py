@@ -29,7 +29,7 @@ def test_kernels_match_numpy(data: st.DataObject) -> None:
 
 
 @pytest.fixture(scope="module")
-def scene(womd_fixture_files):  # noqa: ANN001, ANN201
+def scene(womd_fixture_files):
     return next(iter(read_womd_file(womd_fixture_files[0]))).scene
 
 
@@ -53,6 +53,6 @@ def scene(womd_fixture_files):  # noqa: ANN001, ANN201
     (lambda s: {"track_category": np.full(s.tracks.num_tracks, 4, np.int8)}, "unknown track category code"),
 ], ids=["ids", "type", "ttp_range", "ttp_twice", "map_kind", "polyline_type", "signal_step", "signal_state",
         "category"])
-def test_each_check_names_its_problem(scene, change, message: str) -> None:  # noqa: ANN001
+def test_each_check_names_its_problem(scene, change, message: str) -> None:
     with pytest.raises(SceneError, match=rf"scenario '{scene.scenario_id}': {message}"):
         dataclasses.replace(scene, **change(scene))

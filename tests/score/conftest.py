@@ -36,7 +36,7 @@ def synthetic_shards(synthetic_raw: list[Path], tmp_path_factory: pytest.TempPat
 
 @pytest.fixture(scope="session")
 def synthetic_tracks(synthetic_raw: list[Path]) -> list:
-    from kemp_metrics.ground_truth import load_scenario_tracks
+    from kemp_metrics.io.womd.ground_truth import load_scenario_tracks
 
     return load_scenario_tracks(synthetic_raw)
 

@@ -134,7 +134,7 @@ def replace_column(t: pa.Table, name: str, values: pa.Array) -> pa.Table:
 
 
 def oracle(tracks: list, rows: dict, config: MotionMetricsConfig | None = None):
-    """compute_motion_metrics on arrays pooled directly from ScenarioTracks (independent of kemp_metrics.score)."""
+    """compute_motion_metrics on arrays pooled directly from ScenarioTracks (independent of kemp_metrics.score.womd)."""
     by_scenario = {st.scenario_id: st for st in tracks}
     order = np.lexsort((rows["mode"], rows["track_id"], rows["scenario_id"].astype(str)))
     inputs = []

@@ -12,8 +12,8 @@ from score_cases import make_predictions, write_predictions
 
 from kemp_data.conversion import convert_womd
 from kemp_data.shards.manifest import read_manifest
-from kemp_metrics.ground_truth import GroundTruthError
-from kemp_metrics.score import score_womd
+from kemp_metrics.errors import GroundTruthError
+from kemp_metrics.score.womd import score_womd
 
 
 def flip(path: Path, pos: int, bit: int) -> None:

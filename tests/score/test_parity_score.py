@@ -20,10 +20,10 @@ import pytest
 from score_cases import REPO_ROOT, make_predictions, real_scenario_path, write_predictions
 from strict import skip_or_fail
 
-from kemp_metrics.ground_truth import load_scenario_tracks
-from kemp_metrics.predictions import match_scenario, read_predictions, to_metric_inputs
-from kemp_metrics.score import score_womd
-from kemp_metrics.submission import SubmissionMetadata, write_submission
+from kemp_metrics.io.womd.ground_truth import load_scenario_tracks
+from kemp_metrics.io.womd.predictions import read_predictions
+from kemp_metrics.io.womd.submission import SubmissionMetadata, write_submission
+from kemp_metrics.score.womd import match_scenario, score_womd, to_metric_inputs
 from kemp_metrics.womd import MotionMetricsConfig
 from kemp_metrics.womd.official import to_op_inputs
 
@@ -50,7 +50,7 @@ META = SubmissionMetadata(account_name="parity@example.org", unique_method_name=
                           uses_public_model_pretraining=False, num_model_parameters="0")
 
 
-def _run(args: list, timeout_s: float = 300) -> None:  # noqa: ANN001
+def _run(args: list, timeout_s: float = 300) -> None:
     proc = subprocess.run([str(official_python()), *map(str, args)], capture_output=True, text=True,
                           timeout=timeout_s, check=False)
     if proc.returncode != 0:

@@ -12,9 +12,10 @@ from click.testing import CliRunner
 from score_cases import make_predictions, write_predictions
 
 from kemp_cli.score import main as score_main
-from kemp_metrics.report import format_table, per_agent_table, plot_pr_curves, write_json
-from kemp_metrics.score import score_womd
+from kemp_metrics.score.report import format_table, per_agent_table, write_json
+from kemp_metrics.score.womd import score_womd
 from kemp_metrics.womd import precision_recall_curves
+from kemp_viz.pr_curves import plot_pr_curves
 
 
 @pytest.fixture(scope="module")

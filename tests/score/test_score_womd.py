@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from score_cases import assert_dicts_close, make_predictions, oracle, write_predictions
 
-from kemp_metrics.ground_truth import iter_ground_truth, load_scenario_tracks, resolve_ground_truth
-from kemp_metrics.score import score_womd
+from kemp_metrics.io.womd.ground_truth import iter_ground_truth, load_scenario_tracks, resolve_ground_truth
+from kemp_metrics.score.womd import score_womd
 from kemp_metrics.womd import MotionMetricsConfig
 
 

@@ -16,10 +16,12 @@ from kemp_cli.export_womd import main as export_main
 from kemp_cli.score import main as score_main
 from kemp_data.womd.proto import message_class
 from kemp_metrics.errors import PredictionError, SubmissionError
-from kemp_metrics.ground_truth import load_scenario_tracks
-from kemp_metrics.predictions import PredictionSet, read_predictions
-from kemp_metrics.score import score_womd
-from kemp_metrics.submission import SubmissionMetadata, export_womd, read_submission, write_submission
+from kemp_metrics.io.womd.ground_truth import load_scenario_tracks
+from kemp_metrics.io.womd.predictions import read_predictions
+from kemp_metrics.io.womd.submission import SubmissionMetadata, read_submission, write_submission
+from kemp_metrics.io.womd.units import PredictionSet
+from kemp_metrics.score.export import export_womd
+from kemp_metrics.score.womd import score_womd
 from kemp_metrics.womd import ScenarioInput, compute_motion_metrics, pool_scenarios
 
 META = dict(account_name="me@example.org", unique_method_name="KEMP-test", authors=("A. Author", "B. Author"),
@@ -221,7 +223,7 @@ def _submission(kind: int = 1, scenarios: tuple[str, ...] = ("s1",), points: int
     return msg
 
 
-def _tar(path: Path, messages: list) -> Path:  # noqa: ANN001
+def _tar(path: Path, messages: list) -> Path:
     with tarfile.open(path, "w:gz") as tar:
         for i, m in enumerate(messages):
             data = m.SerializeToString()
@@ -231,26 +233,26 @@ def _tar(path: Path, messages: list) -> Path:  # noqa: ANN001
     return path
 
 
-def _no_trajectories():  # noqa: ANN202
+def _no_trajectories():
     msg = _submission()
     del msg.scenario_predictions[0].single_predictions.predictions[0].trajectories[:]
     return [msg]
 
 
-def _different_objects():  # noqa: ANN202
+def _different_objects():
     msg = _submission(kind=2)
     msg.scenario_predictions[0].joint_prediction.joint_trajectories[1].trajectories[1].object_id = 99
     return [msg]
 
 
-def _duplicate_object():  # noqa: ANN202
+def _duplicate_object():
     msg = _submission()
     msg.scenario_predictions[0].single_predictions.predictions.add().CopyFrom(
         msg.scenario_predictions[0].single_predictions.predictions[0])
     return [msg]
 
 
-def _neither():  # noqa: ANN202
+def _neither():
     msg = _submission()
     msg.scenario_predictions[0].ClearField("single_predictions")
     return [msg]

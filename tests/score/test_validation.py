@@ -22,8 +22,8 @@ from score_cases import (
 from kemp_cli.score import main as score_main
 from kemp_data.io.tfrecord import TFRecordError
 from kemp_metrics.errors import GroundTruthError, PredictionError
-from kemp_metrics.predictions import read_predictions
-from kemp_metrics.score import check_predictions, score_womd
+from kemp_metrics.io.womd.predictions import read_predictions
+from kemp_metrics.score.womd import check_predictions, score_womd
 
 
 @pytest.fixture(scope="module")
@@ -36,12 +36,12 @@ def _list_column(values: list[list[float]]) -> pa.Array:
     return pa.array(values, pa.list_(pa.float32()))
 
 
-def _edit(base, tmp_path: Path, name: str, edit) -> Path:  # noqa: ANN001
+def _edit(base, tmp_path: Path, name: str, edit) -> Path:
     _, path = base
     return write_table(tmp_path / f"{name}.parquet", edit(table(path)))
 
 
-def _set_x(row: int, values: list[float]):  # noqa: ANN202
+def _set_x(row: int, values: list[float]):
     def edit(t: pa.Table) -> pa.Table:
         xs = t.column("x").to_pylist()
         xs[row] = values
@@ -50,7 +50,7 @@ def _set_x(row: int, values: list[float]):  # noqa: ANN202
     return edit
 
 
-def _set_xy(row: int, xs: list[float], ys: list[float]):  # noqa: ANN202
+def _set_xy(row: int, xs: list[float], ys: list[float]):
     def edit(t: pa.Table) -> pa.Table:
         cols = {name: t.column(name).to_pylist() for name in ("x", "y")}
         cols["x"][row], cols["y"][row] = xs, ys
@@ -61,7 +61,7 @@ def _set_xy(row: int, xs: list[float], ys: list[float]):  # noqa: ANN202
     return edit
 
 
-def _set_scalar(name: str, row: int, value, type_):  # noqa: ANN001, ANN202
+def _set_scalar(name: str, row: int, value, type_):
     def edit(t: pa.Table) -> pa.Table:
         vals = t.column(name).to_pylist()
         vals[row] = value
@@ -70,7 +70,7 @@ def _set_scalar(name: str, row: int, value, type_):  # noqa: ANN001, ANN202
     return edit
 
 
-def _cli_error(args: list) -> str:  # noqa: ANN001
+def _cli_error(args: list) -> str:
     result = CliRunner().invoke(score_main, [str(a) for a in args], catch_exceptions=False)
     assert result.exit_code == 1, (result.exit_code, result.output)
     lines = result.stderr.strip().splitlines()

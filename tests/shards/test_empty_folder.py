@@ -9,7 +9,7 @@ from kemp_data.shards.schema import columns
 from kemp_data.vectorize.config import VectorizeConfig
 
 
-def test_no_samples_gives_empty_arrays_of_the_schema(womd_fixture_files, tmp_path) -> None:  # noqa: ANN001
+def test_no_samples_gives_empty_arrays_of_the_schema(womd_fixture_files, tmp_path) -> None:
     config = VectorizeConfig.for_dataset("womd", target_types=(ObjectType.UNSET,))
     summary = convert_womd(womd_fixture_files, tmp_path / "out", config)
     assert summary.samples == 0 and summary.scenarios > 0

@@ -34,7 +34,7 @@ def cv_errors_from_batch(batch: dict[str, np.ndarray]) -> tuple[np.ndarray, np.n
     return ade, fde
 
 
-def cv_errors_from_scene(scene, config: VectorizeConfig) -> tuple[list[int], np.ndarray, np.ndarray]:  # noqa: ANN001
+def cv_errors_from_scene(scene, config: VectorizeConfig) -> tuple[list[int], np.ndarray, np.ndarray]:
     """The same baseline in the world frame, from the Scene's tracks (targets: tracks_to_predict valid now)."""
     tr, cur = scene.tracks, scene.current_index
     ids, ades, fdes = [], [], []

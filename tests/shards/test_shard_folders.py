@@ -149,7 +149,7 @@ def test_arrow_writer_is_byte_deterministic(tmp_path: Path, womd_fixture_files: 
     assert digests[0] == digests[1]
 
 
-def _corrupt_copy(tmp_path: Path, converted: dict[str, Path], damage) -> Path:  # noqa: ANN001
+def _corrupt_copy(tmp_path: Path, converted: dict[str, Path], damage) -> Path:
     folder = tmp_path / "copy"
     shutil.copytree(converted["arrow"], folder)
     path = folder / "samples" / "part-00001-of-00002.arrow"
@@ -163,7 +163,7 @@ def _corrupt_copy(tmp_path: Path, converted: dict[str, Path], damage) -> Path:  
      lambda b: b"not an arrow file at all"],
     ids=["half", "footer-cut", "empty", "bad-magic", "other-file"],
 )
-def test_corrupt_arrow_shard_names_the_file(tmp_path: Path, converted: dict[str, Path], damage) -> None:  # noqa: ANN001
+def test_corrupt_arrow_shard_names_the_file(tmp_path: Path, converted: dict[str, Path], damage) -> None:
     folder = _corrupt_copy(tmp_path, converted, damage)
     # Checked against the manifest (the default) before it is read: its size or its CRC-32C.
     with pytest.raises(ShardError, match=r"samples/part-00001-of-00002\.arrow: (\d[\d,]* bytes, the manifest says "
@@ -199,7 +199,7 @@ def test_arrow_shard_of_another_schema_is_refused(tmp_path: Path, converted: dic
 def test_ground_truth_of_an_arrow_folder(converted: dict[str, Path]) -> None:
     """Scoring reads the tracks tables beside the shards (Arrow IPC beside Arrow shards, Parquet beside the
     others): the same for every shard format."""
-    from kemp_metrics.ground_truth import load_scenario_tracks
+    from kemp_metrics.io.womd.ground_truth import load_scenario_tracks
 
     assert sorted(str(p.relative_to(converted["arrow"])) for p in (converted["arrow"] / "tracks").iterdir()) == [
         "tracks/part-00000-of-00002.arrow", "tracks/part-00001-of-00002.arrow"]
@@ -469,7 +469,7 @@ def test_skip_corrupt_converts_the_rest(tmp_path: Path, good_then_corrupt: list[
     ],
     ids=["newer-version", "other-schema", "no-version", "version-1"],
 )
-def test_schema_mismatch_is_refused(tmp_path: Path, converted: dict[str, Path], edit, pattern: str) -> None:  # noqa: ANN001
+def test_schema_mismatch_is_refused(tmp_path: Path, converted: dict[str, Path], edit, pattern: str) -> None:
     folder = tmp_path / "copy"
     shutil.copytree(converted["parquet"], folder)
     manifest = json.loads((folder / "manifest.json").read_text())

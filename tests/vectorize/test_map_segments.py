@@ -33,7 +33,7 @@ class Features:
         return Features(offsets, pts, np.array(closed, np.bool_))
 
     @staticmethod
-    def of_scene(scene) -> Features:  # noqa: ANN001 - kemp_data.scene.Scene
+    def of_scene(scene) -> Features:
         m = scene.map
         return Features(m.point_offsets, np.ascontiguousarray(m.points),
                         np.isin(m.kind, [int(k) for k in POLYGON_KINDS]))

@@ -21,7 +21,7 @@ def read_png(path: Path) -> np.ndarray:
     return np.round(img[..., :3] * 255).astype(np.int16) if img.dtype.kind == "f" else img[..., :3].astype(np.int16)
 
 
-def to_pixels(ax, xy: np.ndarray, height: int) -> np.ndarray:  # noqa: ANN001 - a matplotlib Axes
+def to_pixels(ax, xy: np.ndarray, height: int) -> np.ndarray:
     """(n, 2) world x, y → (n, 2) (column, row) of the PNG (row 0 at the top)."""
     disp = ax.transData.transform(np.asarray(xy, np.float64).reshape(-1, 2))
     return np.stack([disp[:, 0], height - disp[:, 1]], -1)

@@ -16,10 +16,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np  # noqa: E402
-import wirefuzz  # noqa: E402
+import numpy as np
+import wirefuzz
 
-from kemp_data.womd._wire import decode_scenario_arrays  # noqa: E402
+from kemp_data.womd._wire import decode_scenario_arrays
 
 
 def _probe_boundscheck() -> bool:

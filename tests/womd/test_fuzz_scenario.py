@@ -265,7 +265,7 @@ NAN = float("nan")
     ],
     ids=["nan-size", "nan-stop-point", "signal-step", "ragged-states", "sdc-index", "negative-current"],
 )
-def test_invalid_scene_gets_a_clear_error(decoder: str, build, pattern: str) -> None:  # noqa: ANN001
+def test_invalid_scene_gets_a_clear_error(decoder: str, build, pattern: str) -> None:
     with pytest.raises(SceneError, match=pattern):
         decode_scenario(build(), decoder)  # type: ignore[arg-type]
 

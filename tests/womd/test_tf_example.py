@@ -18,22 +18,22 @@ from kemp_data.womd import WomdFormatError, read_womd_file
 from kemp_data.womd.proto import message_class
 
 
-def _feature(ex, key):  # noqa: ANN001, ANN202
+def _feature(ex, key):
     f = ex.features.feature[key]
     return np.array(getattr(f, f.WhichOneof("kind")).value)
 
 
 @pytest.fixture(scope="module")
-def example_file(real_womd_example):  # noqa: ANN001, ANN201
+def example_file(real_womd_example):
     return real_womd_example
 
 
 @pytest.fixture(scope="module")
-def example(example_file):  # noqa: ANN001, ANN201
+def example(example_file):
     return message_class("Example").FromString(next(read_tfrecord(example_file)).payload)
 
 
-def test_tf_example_file_is_recognised_and_converted(example_file, example) -> None:  # noqa: ANN001
+def test_tf_example_file_is_recognised_and_converted(example_file, example) -> None:
     stats = ReadStats()
     recs = list(read_womd_file(example_file, stats=stats))
     assert stats.payload_format == "tf.Example"
@@ -48,7 +48,7 @@ def test_tf_example_file_is_recognised_and_converted(example_file, example) -> N
     assert scene.tracks.num_steps == 91 and scene.current_index == 10
 
 
-def test_tf_example_states_match_the_features(example_file, example) -> None:  # noqa: ANN001
+def test_tf_example_states_match_the_features(example_file, example) -> None:
     scene = next(read_womd_file(example_file)).scene
     ids = _feature(example, "state/id").astype(np.int64)
     n = len(ids)
@@ -61,7 +61,7 @@ def test_tf_example_states_match_the_features(example_file, example) -> None:  #
         np.testing.assert_allclose(scene.tracks.position[a, valid[slot], 0], x[slot, valid[slot]], atol=1e-4)
 
 
-def test_tf_example_roadgraph_becomes_map_features(example_file, example) -> None:  # noqa: ANN001
+def test_tf_example_roadgraph_becomes_map_features(example_file, example) -> None:
     scene = next(read_womd_file(example_file)).scene
     rvalid = _feature(example, "roadgraph_samples/valid") > 0
     rtype = _feature(example, "roadgraph_samples/type")
@@ -77,7 +77,7 @@ def test_tf_example_roadgraph_becomes_map_features(example_file, example) -> Non
         assert (rid[s:e] == scene.map.ids[i]).all()
 
 
-def test_tf_example_converts_to_shards_with_world_round_trip(example_file, example, tmp_path) -> None:  # noqa: ANN001
+def test_tf_example_converts_to_shards_with_world_round_trip(example_file, example, tmp_path) -> None:
     summary = convert_womd([example_file], tmp_path / "out")
     assert "tf.Example" in summary.describe()
     assert read_manifest(tmp_path / "out")["sources"][0]["format"] == "tf.Example"
@@ -95,7 +95,7 @@ def test_tf_example_converts_to_shards_with_world_round_trip(example_file, examp
         np.testing.assert_allclose(world[fv[slot]], np.stack([fx[slot], fy[slot]], -1)[fv[slot]], atol=1e-3)
 
 
-def test_a_file_mixing_the_two_formats_is_an_error(example_file, real_womd, tmp_path) -> None:  # noqa: ANN001
+def test_a_file_mixing_the_two_formats_is_an_error(example_file, real_womd, tmp_path) -> None:
     scenario = next(read_tfrecord(real_womd)).payload
     mixed = tmp_path / "mixed.tfrecord"
     write_tfrecord(mixed, [next(read_tfrecord(example_file)).payload, scenario])
@@ -103,7 +103,7 @@ def test_a_file_mixing_the_two_formats_is_an_error(example_file, real_womd, tmp_
         list(read_womd_file(mixed))
 
 
-def test_tracks_only_decode_equals_the_full_decode_without_the_map(real_womd) -> None:  # noqa: ANN001
+def test_tracks_only_decode_equals_the_full_decode_without_the_map(real_womd) -> None:
     from kemp_data.womd.adapter import decode_scenario
 
     payload = next(read_tfrecord(real_womd)).payload

@@ -63,7 +63,7 @@ def test_hand_built_payloads_decode_the_same_at_any_size(payload: bytes) -> None
     _every_sizing(payload, tracks_only=True)
 
 
-def test_scenarios_decode_the_same_at_any_size(womd_case) -> None:  # noqa: ANN001
+def test_scenarios_decode_the_same_at_any_size(womd_case) -> None:
     _every_sizing(womd_case.payload)
 
 
@@ -78,7 +78,7 @@ def test_random_scenarios_decode_the_same_at_any_size(payload: bytes) -> None:
     _every_sizing(payload)
 
 
-def test_guess_grows_with_the_densest_scenario_and_a_denser_one_still_decodes(monkeypatch, womd_case) -> None:  # noqa: ANN001
+def test_guess_grows_with_the_densest_scenario_and_a_denser_one_still_decodes(monkeypatch, womd_case) -> None:
     monkeypatch.setattr(_wire, "_DENSITY", np.zeros(12))
     ref, exact = _decode_arrays(womd_case.payload, np.zeros(12, np.int64), False)
     first = decode_scenario_arrays(womd_case.payload)  # from nothing: two passes
@@ -94,7 +94,7 @@ def test_guess_grows_with_the_densest_scenario_and_a_denser_one_still_decodes(mo
     _assert_same(decode_scenario_arrays(dense), want, "denser")
 
 
-def test_an_absurd_guess_is_not_allocated_and_is_forgotten(monkeypatch) -> None:  # noqa: ANN001
+def test_an_absurd_guess_is_not_allocated_and_is_forgotten(monkeypatch) -> None:
     """After a scenario of 2-byte rows the density guess for a realistic one (1 MB) would be many times its size:
     it is not allocated (a count pass instead), and the realistic scenario's density replaces it."""
     monkeypatch.setattr(_wire, "_DENSITY", np.zeros(12))

@@ -116,7 +116,7 @@ def _read_submission(job: dict) -> dict:
     return {"tracks": tracks}
 
 
-def _submission_from_npz(path: str):  # noqa: ANN202
+def _submission_from_npz(path: str):
     import numpy as np
     from av2.datasets.motion_forecasting.eval.submission import ChallengeSubmission
 
@@ -248,7 +248,7 @@ def main(argv: list[str]) -> int:
     for job in jobs:
         try:
             results[job["name"]] = KINDS[job["kind"]](job)
-        except Exception as exc:  # noqa: BLE001 - reported per job, the caller decides
+        except Exception as exc:  # reported per job, the caller decides
             results[job["name"]] = {"error": f"{type(exc).__name__}: {exc}"}
     tmp = argv[1] + ".tmp"
     with open(tmp, "w") as f:

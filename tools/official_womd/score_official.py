@@ -45,9 +45,9 @@ max_predictions: 6
 OUTPUT_NAMES = ("min_ade", "min_fde", "miss_rate", "overlap_rate", "mean_average_precision")
 
 
-def read_submission(path: str, motion_submission_pb2) -> tuple[int, dict]:  # noqa: ANN001
+def read_submission(path: str, motion_submission_pb2) -> tuple[int, dict]:
     """{scenario_id: [(object ids, [(confidence, [(x list, y list) per object])])]} from a .tar.gz or a file."""
-    def payloads():  # noqa: ANN202
+    def payloads():
         if tarfile.is_tarfile(path):
             with tarfile.open(path, "r:*") as tar:
                 for m in tar:

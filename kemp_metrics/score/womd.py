@@ -1,11 +1,12 @@
 """`score_womd`: predictions file + ground truth → the official WOMD motion metrics (what kemp-score runs).
 
-The predictions are read and validated first (`kemp_metrics.predictions`). The ground truth then streams
-scenario by scenario (`kemp_metrics.ground_truth`); each chunk of scenarios is matched to its predictions
-(spec §9.3) and evaluated per unit by the metric kernels. Per-unit values depend only on their own
-scenario, so chunking changes nothing: all units are put back in the predictions' order and every
+The predictions are read and validated first (`kemp_metrics.io.womd.predictions`). The ground truth then
+streams scenario by scenario (`kemp_metrics.io.womd.ground_truth`); each chunk of scenarios is matched to
+its predictions (spec §9.3) and evaluated per unit by the metric kernels. Per-unit values depend only on
+their own scenario, so chunking changes nothing: all units are put back in the predictions' order and every
 sample is pooled at once (`aggregate_units`), the single global computation the server does (spec §7).
 Memory is bounded by a chunk of ground truth plus the predictions, never by the whole ground truth.
+Reports: `kemp_metrics.score.report`.
 """
 
 from __future__ import annotations
@@ -19,59 +20,26 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kemp_metrics.errors import GroundTruthError, PredictionError
-from kemp_metrics.predictions import (
-    MAX_LISTED,
-    PredictionSet,
-    ScenarioMatch,
-    listed,
-    match_scenario,
-    read_predictions,
-    to_metric_inputs,
-)
+from kemp_data.io.pool import WorkerProcesses
+from kemp_metrics.errors import MAX_LISTED, GroundTruthError, PredictionError, listed
+from kemp_metrics.io.sources import default_workers
+from kemp_metrics.io.womd.ground_truth import map_ground_truth, raw_files, resolve_ground_truth, womd_workers
+from kemp_metrics.io.womd.predictions import PredictionSet, read_predictions
+from kemp_metrics.score.missing import MissingReport
 from kemp_metrics.womd import (
+    GroundTruth,
     MotionMetricsConfig,
     MotionMetricsResult,
+    Predictions,
     UnitEvaluation,
     aggregate_units,
     evaluate_units,
 )
 
-__all__ = ["MissingReport", "ScoreResult", "check_predictions", "score_womd"]
+__all__ = ["MissingReport", "ScenarioMatch", "ScoreResult", "check_predictions", "match_scenario", "score_womd",
+           "to_metric_inputs"]
 
 CHUNK_SCENARIOS = 512  # ground-truth scenarios evaluated per kernel call (bounds memory, not the result)
-
-
-@dataclass(frozen=True)
-class MissingReport:
-    """What the ground truth requires but the predictions lack.
-
-    scenarios: ground-truth scenario ids with no prediction at all.
-    agents: (scenario id, track id) of required agents without a prediction, in predicted scenarios; the track
-    id is WOMD's Track.id (int) or, for Argoverse, the dataset's own track id string.
-    """
-
-    scenarios: tuple[str, ...] = ()
-    agents: tuple[tuple[str, int | str], ...] = ()
-
-    def __bool__(self) -> bool:
-        return bool(self.scenarios or self.agents)
-
-    def describe(self) -> str:
-        parts = []
-        if self.scenarios:
-            parts.append(f"{len(self.scenarios)} scenario(s) ({listed([repr(s) for s in self.scenarios])})")
-        if self.agents:
-            parts.append(f"{len(self.agents)} agent(s) ({listed([f'{s!r} track {t!r}' for s, t in self.agents])})")
-        return " and ".join(parts) if parts else "nothing"
-
-    def to_dict(self) -> dict:
-        return {
-            "num_scenarios": len(self.scenarios),
-            "num_agents": len(self.agents),
-            "scenarios": list(self.scenarios),
-            "agents": [{"scenario_id": s, "track_id": t if isinstance(t, str) else int(t)} for s, t in self.agents],
-        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -256,18 +224,16 @@ def _run(
     With worker processes, they are started first, so their start-up overlaps reading the predictions,
     which then reach them as memory-mapped files (`_SharedPredictions`).
     """
-    from kemp_metrics.ground_truth import WorkerPool, default_workers, map_ground_truth, resolve_ground_truth
-
     if isinstance(ground_truth, str | os.PathLike):
         ground_truth = [ground_truth]
     sources_in = resolve_ground_truth(ground_truth)
     n_raw = sum(s.kind == "womd-tfrecord" for s in sources_in)
-    n_workers = default_workers(sources_in) if workers is None else max(1, int(workers))
+    n_workers = default_workers(raw_files(sources_in)) if workers is None else max(1, int(workers))
     with contextlib.ExitStack() as stack:
-        pool = None
+        pool: WorkerProcesses | None = None
         if n_workers > 1 and n_raw > 1:
             folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="kemp-score-"))
-            pool = stack.enter_context(WorkerPool(min(n_workers, n_raw)))  # closed before the folder goes
+            pool = stack.enter_context(womd_workers(min(n_workers, n_raw)))  # closed before the folder goes
         preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
         if pool is None:
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios), preds.scenario_ids
@@ -279,7 +245,7 @@ def _run(
     return preds, missing, num_gt, total
 
 
-def _merge(preds: PredictionSet, parts: Iterator[_Partial], progress: Callable[[int], None] | None):  # noqa: ANN202
+def _merge(preds: PredictionSet, parts: Iterator[_Partial], progress: Callable[[int], None] | None):
     sources: dict[str, str] = {}
     total = _Partial()
     for part in parts:
@@ -389,3 +355,94 @@ def score_womd(
         num_ground_truth_scenarios=num_gt,
         predictions_source=preds.source,
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# Matching to the ground truth (spec §9.3)
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ScenarioMatch:
+    """The predicted units of one scenario matched to its ScenarioTracks.
+
+    scenario_index: into PredictionSet.scenario_ids. units: the scenario's units (a slice).
+    track_index: (n_units, N) int64 rows of each agent in ``tracks``.
+    missing: Track.ids in tracks_to_predict that no unit predicts (marginal), or the scenario's
+        tracks_to_predict when its joint prediction is missing.
+    """
+
+    scenario_index: int
+    tracks: object  # kemp_data.shards.tracks.ScenarioTracks
+    units: slice
+    track_index: np.ndarray
+    missing: tuple[int, ...]
+
+
+def match_scenario(preds: PredictionSet, scenario_index: int, tracks) -> tuple[ScenarioMatch, list[int]]:
+    """Match one scenario's units to its tracks. Returns the match and the predicted ids that are not in
+    tracks_to_predict (the caller reports them: an error whatever ``allow_missing`` says)."""
+    units = preds.units_of(scenario_index)
+    ids = preds.track_id[units]  # (n, N)
+    ttp_ids = tracks.track_id[tracks.tracks_to_predict].astype(np.int64)
+    order = np.argsort(tracks.track_id, kind="stable")
+    sorted_ids = tracks.track_id[order]
+    pos = np.clip(np.searchsorted(sorted_ids, ids), 0, max(len(sorted_ids) - 1, 0))
+    found = (sorted_ids[pos] == ids) if len(sorted_ids) else np.zeros(ids.shape, bool)
+    in_ttp = np.isin(ids, ttp_ids) & found
+    unknown = sorted(set(ids[~in_ttp].tolist()))
+    track_index = order[pos] if len(sorted_ids) else np.zeros(ids.shape, np.int64)
+    # §9.3: the predicted ids must equal the ids in tracks_to_predict (a joint unit holds all of them).
+    missing = tuple(sorted(set(ttp_ids.tolist()) - set(ids.ravel().tolist())))
+    return ScenarioMatch(scenario_index, tracks, units, track_index.astype(np.int64), missing), unknown
+
+
+def _finite_states(tracks) -> np.ndarray:
+    """(A, T, 7) states (as stored: float64 or float32) with non-finite values at invalid steps replaced by 0.
+
+    Invalid steps are never scored except as box sizes for overlap, where a NaN size (no intersection in the
+    official code) and a zero size (no intersection here) agree.
+    """
+    # The official op takes its ground truth as a float32 tensor; the tables keep float64 (Argoverse scores in
+    # float64, as av2 does), so WOMD rounds here, to the op's own precision.
+    states = tracks.states.astype(np.float32)
+    if np.isfinite(states).all():
+        return states
+    bad = ~np.isfinite(states)
+    if (bad & tracks.valid[:, :, None]).any():
+        raise GroundTruthError(f"scenario {tracks.scenario_id}: non-finite state at a valid step")
+    return np.where(bad, np.float32(0), states)
+
+
+def to_metric_inputs(preds: PredictionSet, matches: Sequence[ScenarioMatch], num_track_steps: int = 91):
+    """Pool matched scenarios into the metrics' `GroundTruth` and `Predictions`.
+
+    Returns (gt, predictions, unit_index): unit_index (U',) are the PredictionSet units, in the pooled order.
+    Every track of every scenario is kept (the overlap rate checks all objects valid at the current step).
+    """
+    if not matches:
+        raise PredictionError("to_metric_inputs needs at least one matched scenario")
+    for m in matches:
+        t = m.tracks.states.shape[1]
+        if t != num_track_steps:
+            raise GroundTruthError(
+                f"scenario {m.tracks.scenario_id}: tracks have {t} steps, scoring needs {num_track_steps} "
+                f"(the test split has no future to score against)"
+            )
+    counts = np.array([len(m.tracks.track_id) for m in matches], dtype=np.int64)
+    offsets = np.r_[0, np.cumsum(counts)].astype(np.int64)
+    gt = GroundTruth(
+        states=np.concatenate([_finite_states(m.tracks) for m in matches]),
+        valid=np.concatenate([m.tracks.valid for m in matches]),
+        object_id=np.concatenate([m.tracks.track_id for m in matches]).astype(np.int64),
+        object_type=np.concatenate([m.tracks.object_type for m in matches]).astype(np.int64),
+        scenario_offsets=offsets,
+        scenario_id=tuple(m.tracks.scenario_id for m in matches),
+    )
+    unit_index = np.concatenate([np.arange(m.units.start, m.units.stop) for m in matches]).astype(np.int64)
+    track_index = np.concatenate([m.track_index + off for m, off in zip(matches, offsets[:-1], strict=True)])
+    predictions = Predictions(
+        trajectories=preds.trajectories[unit_index],
+        scores=preds.scores[unit_index],
+        track_index=track_index,
+        num_modes=preds.num_modes[unit_index],
+    )
+    return gt, predictions, unit_index

@@ -26,14 +26,28 @@ from typing import Literal
 
 import numpy as np
 
+from kemp_data.av1 import PATTERNS as AV1_PATTERNS
+from kemp_data.av1 import Av1FormatError, read_av1_file
+from kemp_data.av2 import PATTERNS as AV2_PATTERNS
+from kemp_data.av2 import (
+    Av2FormatError,
+    Av2MapError,
+    find_map_json,
+    parse_scenario_parquet,
+    read_map_json,
+    scene_from_scenario,
+)
+from kemp_data.scene import SceneError
+from kemp_data.shards.reader import ShardError, read_manifest
+from kemp_data.shards.tracks import ScenarioTracks, iter_scenario_tracks
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.errors import GroundTruthError
+from kemp_metrics.io.sources import expand_sources
 
 __all__ = ["GroundTruthSource", "ScoredScenario", "Task", "iter_argoverse_ground_truth",
            "resolve_argoverse_ground_truth"]
 
 Task = Literal["single", "multi"]
-MANIFEST = "manifest.json"
 
 
 @dataclass(frozen=True)
@@ -94,18 +108,13 @@ def resolve_argoverse_ground_truth(paths: Sequence[str | os.PathLike[str]],
         paths = [paths]
     if not paths:
         raise GroundTruthError("no ground-truth path given")
-    from kemp_data.av1 import PATTERNS as AV1_PATTERNS
-    from kemp_data.av2 import PATTERNS as AV2_PATTERNS
-
     patterns = AV1_PATTERNS if dataset == "av1" else AV2_PATTERNS
     what = ("AV1 forecasting CSVs (*.csv)" if dataset == "av1"
             else "AV2 scenarios (scenario_*.parquet, */scenario_*.parquet)")
-    from kemp_metrics.ground_truth import expand_sources
-
     return expand_sources(paths, patterns=patterns, what=what, raw_kind=_raw_kind(dataset), make=GroundTruthSource)
 
 
-def _scored(tracks, task: Task, source: str) -> np.ndarray:  # noqa: ANN001
+def _scored(tracks, task: Task, source: str) -> np.ndarray:
     ttp = np.asarray(tracks.tracks_to_predict, dtype=np.int64)
     if not len(ttp):
         raise GroundTruthError(f"{source}: scenario {tracks.scenario_id} has no target track")
@@ -117,31 +126,17 @@ def _scored(tracks, task: Task, source: str) -> np.ndarray:  # noqa: ANN001
 
 def _iter_raw(src: GroundTruthSource, dataset: Dataset, task: Task, wanted: Collection[str] | None,
               with_map: bool) -> Iterator[ScoredScenario]:
-    from kemp_data.shards.tracks import ScenarioTracks
-
     name_id = src.scenario_id_from_name()
     if wanted is not None and name_id not in wanted:
         yield ScoredScenario(name_id, str(src.path), None, np.zeros(0, np.int64))
         return
     mf = None
     if dataset == "av1":
-        from kemp_data.av1 import Av1FormatError, read_av1_file
-
         try:
             scene = read_av1_file(src.path, targets="agent")
         except Av1FormatError as exc:
             raise GroundTruthError(str(exc)) from None
     else:
-        from kemp_data.av2 import (
-            Av2FormatError,
-            Av2MapError,
-            find_map_json,
-            parse_scenario_parquet,
-            read_map_json,
-            scene_from_scenario,
-        )
-        from kemp_data.scene import SceneError
-
         try:
             sc = parse_scenario_parquet(src.path)
             if with_map:
@@ -158,9 +153,6 @@ def _iter_raw(src: GroundTruthSource, dataset: Dataset, task: Task, wanted: Coll
 
 def _iter_shards(src: GroundTruthSource, dataset: Dataset, task: Task,
                  wanted: Collection[str] | None) -> Iterator[ScoredScenario]:
-    from kemp_data.shards.reader import ShardError, read_manifest
-    from kemp_data.shards.tracks import iter_scenario_tracks
-
     try:
         manifest = read_manifest(src.path)
         if manifest.get("dataset") != dataset:

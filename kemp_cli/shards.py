@@ -27,7 +27,7 @@ def _emit_json(data: Any, path: Path | None) -> None:
         path.write_text(text)
 
 
-def _json_option(help_text: str):  # noqa: ANN202 - click decorator
+def _json_option(help_text: str):
     return click.option("--json", "json_path", type=click.Path(path_type=Path, dir_okay=False), metavar="FILE",
                         help=f"{help_text} as JSON to FILE ('-': standard output, and nothing else there).")
 

@@ -8,14 +8,7 @@ from pathlib import Path
 import click
 
 from kemp_cli._common import fail_on_error
-
-
-def _need_matplotlib() -> None:
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        raise RuntimeError("kemp-viz needs matplotlib, the optional 'viz' extra: pip install 'kemp[viz]'") from None
-
+from kemp_viz import require_matplotlib
 
 # The largest picture kemp-viz draws (matplotlib's Agg renderer refuses sides over 2^16; memory goes first).
 MAX_SIDE_PX = 16_384
@@ -71,7 +64,7 @@ def main(source: Path, out: Path, scenario_ids: tuple[str, ...], grid: int | Non
       kemp-viz scenario.tfrecord --radius 40 --agents targets --out scene.svg
     """
     with fail_on_error():
-        _need_matplotlib()
+        require_matplotlib("kemp-viz")
         from kemp_viz.load import load_scene_views
         from kemp_viz.predictions import keyframes_for_count, read_scenario_predictions
         from kemp_viz.render import RenderOptions, render_grid, render_scenario, save_figure

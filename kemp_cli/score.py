@@ -49,9 +49,11 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
       kemp-score av1_preds.parquet --dataset av1 -g av1/val/data --map-dir map_files
       kemp-score challenge_submission.parquet --dataset av2 -g av2/val --task multi
     """
-    from kemp_metrics.report import format_table, plot_pr_curves, write_json, write_per_agent
-    from kemp_metrics.score import score_womd
+    from kemp_metrics.score.report import format_table, write_json, write_per_agent
+    from kemp_metrics.score.womd import score_womd
     from kemp_metrics.womd import MotionMetricsConfig
+    from kemp_viz import require_matplotlib
+    from kemp_viz.pr_curves import plot_pr_curves
 
     paths = [*ground_truth, *more_ground_truth]
     if not paths:
@@ -67,12 +69,7 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
                                f"(--dataset av1/av2)")
     with fail_on_error():
         if pr_curves is not None:
-            try:
-                import matplotlib  # noqa: F401 - fail before the long part
-            except ImportError:
-                raise RuntimeError(
-                    "--pr-curves needs matplotlib, the optional 'viz' extra: pip install 'kemp[viz]'"
-                ) from None
+            require_matplotlib("--pr-curves")  # fail before the long part
         config = MotionMetricsConfig(trajectory_rules=rules)  # type: ignore[arg-type]
         progress = None
         if not quiet and sys.stderr.isatty():
@@ -101,7 +98,7 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
 def _score_argoverse(predictions: Path, paths: list[Path], dataset: str, task: str, map_dir: Path | None, dac: bool,
                      json_path: Path | None, per_agent: Path | None, allow_missing: bool, quiet: bool,
                      womd_only: dict[str, bool]) -> None:
-    """--dataset av1 / av2: `kemp_metrics.argoverse.score.score_argoverse`, its table, JSON and per-agent file."""
+    """--dataset av1 / av2: `kemp_metrics.score.argoverse.score_argoverse`, its table, JSON and per-agent file."""
     given = [k for k, v in womd_only.items() if v]
     if given:
         raise click.UsageError(f"{', '.join(given)}: WOMD options, not for --dataset {dataset}")
@@ -109,7 +106,8 @@ def _score_argoverse(predictions: Path, paths: list[Path], dataset: str, task: s
         raise click.UsageError("--task multi and --dac are for av2 (av1: --map-dir adds the DAC)")
     if dataset == "av2" and map_dir is not None:
         raise click.UsageError("--map-dir is for av1 (av2: --dac reads each scenario's map JSON)")
-    from kemp_metrics.argoverse.score import format_table, score_argoverse, write_json, write_per_agent
+    from kemp_metrics.score.argoverse import score_argoverse
+    from kemp_metrics.score.report import format_table, write_json, write_per_agent
 
     with fail_on_error():
         progress = None

@@ -23,7 +23,7 @@ def _config(dataset: str, targets: str, target_types: tuple[str, ...], neighbors
     )
 
 
-def _vectorize_options(f):  # noqa: ANN001, ANN202 - click decorator stack
+def _vectorize_options(f):
     """The shared options, with WOMD's --targets choice."""
     f = _shared_options(f)
     return click.option("--targets", type=click.Choice(["tracks_to_predict", "all"]), default="tracks_to_predict",
@@ -31,7 +31,7 @@ def _vectorize_options(f):  # noqa: ANN001, ANN202 - click decorator stack
                         "every agent valid at the current step.")(f)
 
 
-def _shared_options(f):  # noqa: ANN001, ANN202 - click decorator stack
+def _shared_options(f):
     """Options every dataset's command takes (each command adds its own --targets)."""
     options = [
         click.option("--type", "target_types", type=click.Choice(_TYPES), multiple=True,

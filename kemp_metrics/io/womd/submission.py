@@ -15,20 +15,21 @@ import os
 import re
 import tarfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from google.protobuf.message import DecodeError
 
 from kemp_data.io.atomic import atomic_path
+from kemp_data.womd.proto import message_class
 from kemp_metrics.errors import PredictionError, SubmissionError
-from kemp_metrics.predictions import NUM_POINTS, PredictionSet, group_modes, read_predictions
+from kemp_metrics.io.womd.units import NUM_POINTS, PredictionSet, group_modes
 
 __all__ = [
     "ExportResult",
     "SubmissionMetadata",
-    "export_womd",
     "read_submission",
     "write_submission",
 ]
@@ -42,9 +43,7 @@ _TRAJ_BYTES = 2 + 4 * NUM_POINTS + 2 + 4 * NUM_POINTS
 _NUM_PARAMETERS = re.compile(r"^\d+(\.\d+)?\s*[KMBT]?$", re.IGNORECASE)
 
 
-def _message(name: str):  # noqa: ANN202 - a protobuf message class
-    from kemp_data.womd.proto import message_class
-
+def _message(name: str):
     return message_class(name)
 
 
@@ -80,7 +79,7 @@ def _payloads(path: Path) -> Iterator[tuple[str, bytes]]:
     yield str(path), data
 
 
-def _decode_trajectories(blobs: list[bytes], label) -> np.ndarray:  # noqa: ANN001 - label: int -> str
+def _decode_trajectories(blobs: list[bytes], label) -> np.ndarray:
     """Serialized Trajectory messages → (n, 16, 2) float32; ``label(i)`` names blob i in messages."""
     n = len(blobs)
     out = np.empty((n, NUM_POINTS, 2), np.float32)
@@ -133,7 +132,7 @@ _METADATA_FIELDS = (
 )
 
 
-def _metadata(msg) -> dict:  # noqa: ANN001
+def _metadata(msg) -> dict:
     out = {}
     for name in _METADATA_FIELDS:
         value = getattr(msg, name)
@@ -144,8 +143,6 @@ def _metadata(msg) -> dict:  # noqa: ANN001
 
 def read_submission(path: str | os.PathLike[str]) -> PredictionSet:
     """Read a serialized MotionChallengeSubmission, or a (.tar.gz) archive of its shards."""
-    from google.protobuf.message import DecodeError
-
     path = Path(path)
     sub_class = _message("MotionChallengeSubmission")
     kind = None
@@ -352,7 +349,7 @@ class SubmissionMetadata:
         if self.method_link and not re.match(r"^https?://", self.method_link):
             raise err(f"submission metadata: method_link {self.method_link!r} must be an http(s) URL")
 
-    def apply(self, msg) -> None:  # noqa: ANN001 - a MotionChallengeSubmission
+    def apply(self, msg) -> None:
         for name in _METADATA_FIELDS:
             value = getattr(self, name)
             if isinstance(value, tuple):
@@ -372,7 +369,7 @@ class ExportResult:
     num_trajectories: int
     shards: tuple[str, ...]
     bytes: int
-    missing: object | None = None  # kemp_metrics.score.MissingReport when checked against a ground truth
+    missing: object | None = None  # a kemp_metrics.score.MissingReport when checked against a ground truth
 
     def describe(self) -> str:
         what = "objects" if self.kind == "marginal" else "joint predictions"
@@ -380,7 +377,7 @@ class ExportResult:
                 f"{self.num_trajectories} trajectories in {len(self.shards)} shard(s), {self.bytes} bytes")
 
 
-def _shard_message(preds: PredictionSet, scenarios: range, metadata: SubmissionMetadata):  # noqa: ANN202
+def _shard_message(preds: PredictionSet, scenarios: range, metadata: SubmissionMetadata):
     msg = _message("MotionChallengeSubmission")()
     msg.submission_type = MOTION_PREDICTION if preds.kind == "marginal" else INTERACTION_PREDICTION
     metadata.apply(msg)
@@ -463,34 +460,3 @@ def write_submission(
         shards=tuple(shards),
         bytes=out.stat().st_size,
     )
-
-
-def export_womd(
-    predictions: str | os.PathLike[str] | PredictionSet,
-    out: str | os.PathLike[str],
-    metadata: SubmissionMetadata,
-    *,
-    ground_truth: Sequence[str | os.PathLike[str]] | None = None,
-    allow_missing: bool = False,
-    scenarios_per_shard: int = 2000,
-    overwrite: bool = False,
-) -> ExportResult:
-    """Predictions (Parquet or a submission) → a leaderboard .tar.gz.
-
-    With ``ground_truth`` (scenario files of the split, e.g. the test set, or a shard folder), the
-    predictions are first checked against its tracks_to_predict: every required agent present (unless
-    ``allow_missing``) and no other agent predicted.
-    """
-    preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
-    missing = None
-    if ground_truth:
-        from kemp_metrics.score import check_predictions
-
-        missing = check_predictions(preds, ground_truth, allow_missing=allow_missing)
-    result = write_submission(preds, out, metadata, scenarios_per_shard=scenarios_per_shard, overwrite=overwrite)
-    if missing is not None:
-        from dataclasses import replace
-
-        result = replace(result, missing=missing)
-    return result
-

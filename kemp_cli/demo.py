@@ -35,13 +35,13 @@ import click
 
 from kemp_cli._common import fail_on_error
 from kemp_data.conversion import convert_womd
-from kemp_metrics.report import format_table, write_json
-from kemp_metrics.score import score_womd
+from kemp_metrics.score.report import format_table, text_table, write_json
+from kemp_metrics.score.womd import score_womd
 from kemp_viz import VizError
 
 __all__ = ["DEMO_MARKER", "DEMO_STEPS", "DemoResult", "compare_table", "run_demo", "train_steps"]
 
-FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "womd"  # the repository's (kemp_cli is cli/)
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "womd"  # the repository's
 DEMO_MARKER = "demo.json"
 # A small KEMP-I-LSTM (k = 4) that fits the 12 fixture samples in well under a minute on one core.
 DEMO_MODEL = {"variant": "KEMP-I-LSTM", "num_keyframes": 4, "hidden_size": 32, "num_modes": 6, "max_neighbors": 8,
@@ -100,14 +100,8 @@ def train_steps(shards: Sequence[str | os.PathLike[str]], run_dir: str | os.Path
 
 def compare_table(rows: dict[str, dict[str, float]]) -> str:
     """A predictor × summary-metric table (the leaderboard summary of each kemp-score result)."""
-    header = ["predictor", *(c for c, _ in SUMMARY_COLUMNS)]
-    body = [[name, *(f"{s[k]:.4f}" for _, k in SUMMARY_COLUMNS)] for name, s in rows.items()]
-    widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        return "  ".join([cells[0].ljust(widths[0]), *(c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True))])
-
-    return "\n".join([line(header), "  ".join("-" * w for w in widths), *(line(r) for r in body)])
+    body: list[list[str] | None] = [[name, *(f"{s[k]:.4f}" for _, k in SUMMARY_COLUMNS)] for name, s in rows.items()]
+    return text_table(["predictor", *(c for c, _ in SUMMARY_COLUMNS)], body)
 
 
 def _prepare(out: Path) -> None:

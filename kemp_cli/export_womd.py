@@ -47,7 +47,8 @@ def main(predictions: Path, out: Path, account_name: str, method_name: str, auth
         --method-name KEMP --author "A. Author" --affiliation Lab --uses-lidar-data no \\
         --uses-camera-data no --uses-public-model-pretraining no --num-model-parameters 65M
     """
-    from kemp_metrics.submission import SubmissionMetadata, export_womd
+    from kemp_metrics.io.womd.submission import SubmissionMetadata
+    from kemp_metrics.score.export import export_womd
 
     with fail_on_error():
         metadata = SubmissionMetadata(

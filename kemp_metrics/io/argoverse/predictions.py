@@ -26,19 +26,22 @@ the official code renormalises the kept top-K.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from kemp_data.io.atomic import atomic_path
 from kemp_data.io.sniff import sniff
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.argoverse.metrics import Forecasts
-from kemp_metrics.errors import PredictionError
-from kemp_metrics.predictions import MAX_LISTED
-from kemp_metrics.predictions import listed as _listed
+from kemp_metrics.errors import MAX_LISTED, PredictionError, listed_rows
+from kemp_metrics.errors import listed as _listed
 
 __all__ = [
     "ArgoversePredictions",
@@ -64,11 +67,6 @@ def _num_points(dataset: str) -> int:
     if dataset == "av2":
         return AV2_FUTURE_STEPS
     raise PredictionError(f"dataset must be 'av1' or 'av2', not {dataset!r}")
-
-
-def _rows(rows: np.ndarray) -> str:
-    rows = np.unique(np.asarray(rows))
-    return f"{'row' if rows.size == 1 else 'rows'} {_listed(rows.tolist())}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +114,6 @@ class ArgoversePredictions:
 
     def _name_agents(self, message: str) -> str:
         # "... of agent 12 ..." → name the scenario and track.
-        import re
 
         m = re.search(r"agent (\d+)", message)
         if not m:
@@ -204,7 +201,7 @@ def _check_av2_probabilities(preds: ArgoversePredictions, row_of: np.ndarray) ->
     used = np.arange(p.shape[1])[None, :] < n[:, None]
     high = (p > 1.0) & used
     if high.any():
-        raise PredictionError(f"{preds.source}: probability > 1 in {_rows(row_of[high])}; av2 requires "
+        raise PredictionError(f"{preds.source}: probability > 1 in {listed_rows(row_of[high])}; av2 requires "
                               f"probabilities in [0, 1]")
     sums = np.where(used, p, 0.0).sum(axis=1)
     bad = np.flatnonzero(~np.isclose(1.0, sums))
@@ -228,10 +225,7 @@ def _check_av2_probabilities(preds: ArgoversePredictions, row_of: np.ndarray) ->
 # ------------------------------------------------------------------------------------------------
 # Parquet readers
 # ------------------------------------------------------------------------------------------------
-def _table(path: Path, columns: Sequence[str], optional: Sequence[str] = ()):  # noqa: ANN202 - pyarrow.Table
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
+def _table(path: Path, columns: Sequence[str], optional: Sequence[str] = ()):
     if not path.is_file():
         raise PredictionError(f"{path}: no such predictions file")
     try:
@@ -246,10 +240,7 @@ def _table(path: Path, columns: Sequence[str], optional: Sequence[str] = ()):  #
         raise PredictionError(f"{path}: not a readable Parquet file ({' '.join(str(exc).split())})") from None
 
 
-def _strings(path: Path, table, name: str) -> np.ndarray:  # noqa: ANN001
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
+def _strings(path: Path, table, name: str) -> np.ndarray:
     col = table.column(name)
     t = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
     if not (pa.types.is_string(t) or pa.types.is_large_string(t)):
@@ -257,17 +248,16 @@ def _strings(path: Path, table, name: str) -> np.ndarray:  # noqa: ANN001
             if name == "track_id" else ""
         raise PredictionError(f"{path}: column {name} is {col.type}, expected a string{hint}")
     if col.null_count:
-        raise PredictionError(f"{path}: column {name} is null in {_rows(np.flatnonzero(col.is_null().to_numpy()))}")
+        bad = np.flatnonzero(col.is_null().to_numpy())
+        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
     col = col.cast(pa.string()) if pa.types.is_dictionary(col.type) else col
     empty = np.flatnonzero(pc.equal(col, "").to_numpy(zero_copy_only=False))
     if empty.size:
-        raise PredictionError(f"{path}: empty {name} in {_rows(empty)}")
+        raise PredictionError(f"{path}: empty {name} in {listed_rows(empty)}")
     return np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
 
 
-def _numbers(path: Path, table, name: str, integer: bool = False) -> np.ndarray:  # noqa: ANN001
-    import pyarrow as pa
-
+def _numbers(path: Path, table, name: str, integer: bool = False) -> np.ndarray:
     col = table.column(name)
     ok = pa.types.is_integer(col.type) if integer else (pa.types.is_integer(col.type) or
                                                         pa.types.is_floating(col.type))
@@ -275,15 +265,13 @@ def _numbers(path: Path, table, name: str, integer: bool = False) -> np.ndarray:
         want = "an integer" if integer else "a number"
         raise PredictionError(f"{path}: column {name} is {col.type}, expected {want}")
     if col.null_count:
-        raise PredictionError(f"{path}: column {name} is null in {_rows(np.flatnonzero(col.is_null().to_numpy()))}")
+        bad = np.flatnonzero(col.is_null().to_numpy())
+        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
     return col.to_numpy().astype(np.int64 if integer else np.float64)
 
 
-def _points(path: Path, table, xname: str, yname: str, num_points: int, dataset: str) -> np.ndarray:  # noqa: ANN001
+def _points(path: Path, table, xname: str, yname: str, num_points: int, dataset: str) -> np.ndarray:
     """Two list columns → (R, T, 2) float64."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
     out = []
     lengths = []
     for name in (xname, yname):
@@ -293,37 +281,38 @@ def _points(path: Path, table, xname: str, yname: str, num_points: int, dataset:
                 and (pa.types.is_floating(t.value_type) or pa.types.is_integer(t.value_type))):
             raise PredictionError(f"{path}: column {name} is {t}, expected a list of floats")
         if col.null_count:
-            raise PredictionError(f"{path}: column {name} is null in {_rows(np.flatnonzero(col.is_null().to_numpy()))}")
+            bad = np.flatnonzero(col.is_null().to_numpy())
+            raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
         n = pc.list_value_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
         flat = pc.list_flatten(col)
         if flat.null_count:
             owner = np.repeat(np.arange(len(n)), n)
             raise PredictionError(f"{path}: column {name} holds null values in "
-                                  f"{_rows(owner[flat.is_null().to_numpy(zero_copy_only=False)])}")
+                                  f"{listed_rows(owner[flat.is_null().to_numpy(zero_copy_only=False)])}")
         lengths.append(n)
         out.append(flat.to_numpy(zero_copy_only=False).astype(np.float64))
     differ = np.flatnonzero(lengths[0] != lengths[1])
     if differ.size:
-        raise PredictionError(f"{path}: {xname} and {yname} have different lengths in {_rows(differ)}")
+        raise PredictionError(f"{path}: {xname} and {yname} have different lengths in {listed_rows(differ)}")
     bad = np.flatnonzero(lengths[0] != num_points)
     if bad.size:
-        raise PredictionError(f"{path}: wrong trajectory length {lengths[0][bad[0]]} in {_rows(bad)}; {dataset} "
+        raise PredictionError(f"{path}: wrong trajectory length {lengths[0][bad[0]]} in {listed_rows(bad)}; {dataset} "
                               f"trajectories have {num_points} points (the future steps, world frame)")
     xy = np.stack([out[0].reshape(-1, num_points), out[1].reshape(-1, num_points)], axis=-1)
     bad = np.flatnonzero(~np.isfinite(xy).all(axis=(1, 2)))
     if bad.size:
-        raise PredictionError(f"{path}: {xname}/{yname} contain NaN or inf in {_rows(bad)}")
+        raise PredictionError(f"{path}: {xname}/{yname} contain NaN or inf in {listed_rows(bad)}")
     return xy
 
 
 def _check_scores(path: Path, name: str, score: np.ndarray) -> None:
     bad = np.flatnonzero(~np.isfinite(score))
     if bad.size:
-        raise PredictionError(f"{path}: {name} is NaN or inf in {_rows(bad)}")
+        raise PredictionError(f"{path}: {name} is NaN or inf in {listed_rows(bad)}")
     bad = np.flatnonzero(score < 0)
     if bad.size:
-        raise PredictionError(f"{path}: negative {name} ({float(score[bad[0]])!r}) in {_rows(bad)}; probabilities must "
-                              f"be >= 0")
+        raise PredictionError(f"{path}: negative {name} ({float(score[bad[0]])!r}) in {listed_rows(bad)}; "
+                              f"probabilities must be >= 0")
 
 
 def read_argoverse_parquet(path: str | os.PathLike[str], dataset: Dataset) -> ArgoversePredictions:
@@ -367,16 +356,13 @@ def read_challenge_submission(path: str | os.PathLike[str]) -> ArgoversePredicti
 
 def read_argoverse_predictions(path: str | os.PathLike[str], dataset: Dataset) -> ArgoversePredictions:
     """Either Parquet form, told apart by its columns (ChallengeSubmission: predicted_trajectory_x)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     path = Path(path)
     if not path.is_file():
         raise PredictionError(f"{path}: no such predictions file")
     found = sniff(path)
     if found.kind == "hdf5":
         raise PredictionError(f"{path}: an HDF5 file (the AV1 competition h5); scoring reads the project's Parquet "
-                              f"form (kemp_metrics.argoverse.predictions)")
+                              f"form (kemp_metrics.io.argoverse.predictions)")
     if found.kind != "parquet":
         raise PredictionError(f"{path}: {found.what}, not a Parquet predictions file (docs/scoring.md)")
     try:
@@ -393,7 +379,7 @@ def read_argoverse_predictions(path: str | os.PathLike[str], dataset: Dataset) -
 # ------------------------------------------------------------------------------------------------
 # Writers
 # ------------------------------------------------------------------------------------------------
-def _atomic_write(path: Path, write) -> Path:  # noqa: ANN001 - write(tmp_path)
+def _atomic_write(path: Path, write) -> Path:
     with atomic_path(path, mkdir=True) as tmp:
         write(tmp)
     return Path(path)
@@ -409,9 +395,6 @@ def _mode_rows(preds: ArgoversePredictions) -> tuple[np.ndarray, np.ndarray]:
 
 def write_argoverse_parquet(path: str | os.PathLike[str], preds: ArgoversePredictions) -> Path:
     """The project's Parquet form (with ``mode`` and, when present, ``score``); atomic."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     agent, slot = _mode_rows(preds)
     t = preds.trajectories.shape[2]
     xy = preds.trajectories[agent, slot]
@@ -433,9 +416,6 @@ def write_challenge_submission(path: str | os.PathLike[str], preds: ArgoversePre
     """The AV2 ChallengeSubmission parquet (columns as av2's ``to_parquet``: one row per (scenario, track,
     world), the world's probability on each track's row). Needs AV2 predictions with probabilities that pass
     av2's checks (validated when they were built). Atomic."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     if preds.dataset != "av2":
         raise PredictionError(f"{preds.source}: a ChallengeSubmission holds AV2 predictions, not {preds.dataset}")
     if preds.probabilities is None:

@@ -1,28 +1,22 @@
 """`score_argoverse`: a predictions file + ground truth → the Argoverse metrics (what kemp-score runs).
 
-The predictions are read and validated first (`predictions.py`); the ground truth then streams scenario by
-scenario (`ground_truth.py`) and only the scored agents' futures of predicted scenarios are kept (a few
-hundred bytes each), so memory is bounded by the predictions. Every predicted agent must be a scored agent
-of its scenario; every scored agent must be predicted (unless ``allow_missing``, which scores what is there
-and reports the rest).
+The predictions are read and validated first (`kemp_metrics.io.argoverse.predictions`); the ground truth
+then streams scenario by scenario (`kemp_metrics.io.argoverse.ground_truth`) and only the scored agents'
+futures of predicted scenarios are kept (a few hundred bytes each), so memory is bounded by the predictions.
+Every predicted agent must be a scored agent of its scenario; every scored agent must be predicted (unless
+``allow_missing``, which scores what is there and reports the rest). Reports: `kemp_metrics.score.report`.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from kemp_data.io.atomic import atomic_path, write_text
 from kemp_metrics.argoverse.config import Dataset, ForecastingConfig
-from kemp_metrics.argoverse.ground_truth import Task, iter_argoverse_ground_truth
 from kemp_metrics.argoverse.metrics import (
-    DrivablePolygons,
-    DrivableRaster,
     DrivableRasters,
     ForecastingMetrics,
     GroundTruthFutures,
@@ -31,14 +25,14 @@ from kemp_metrics.argoverse.metrics import (
     compute_forecasting_metrics,
     compute_multi_world_metrics,
 )
-from kemp_metrics.argoverse.predictions import ArgoversePredictions, read_argoverse_predictions
-from kemp_metrics.errors import GroundTruthError, PredictionError
-from kemp_metrics.predictions import MAX_LISTED
-from kemp_metrics.predictions import listed as _listed
-from kemp_metrics.score import MissingReport
+from kemp_metrics.errors import MAX_LISTED, GroundTruthError, PredictionError
+from kemp_metrics.errors import listed as _listed
+from kemp_metrics.io.argoverse.ground_truth import Task, iter_argoverse_ground_truth
+from kemp_metrics.io.argoverse.maps import drivable_polygons, read_drivable_rasters
+from kemp_metrics.io.argoverse.predictions import ArgoversePredictions, read_argoverse_predictions
+from kemp_metrics.score.missing import MissingReport
 
-__all__ = ["ArgoverseMissing", "ArgoverseScoreResult", "format_table", "score_argoverse", "write_json",
-           "write_per_agent"]
+__all__ = ["ArgoverseMissing", "ArgoverseScoreResult", "score_argoverse"]
 
 # One report of what is missing for every dataset (Argoverse track ids are strings).
 ArgoverseMissing = MissingReport
@@ -67,33 +61,6 @@ class ArgoverseScoreResult:
             out["missing"] = self.missing.to_dict()
         return out
 
-    def per_agent_table(self):  # noqa: ANN201 - pyarrow.Table
-        """One row per scored agent: scenario_id, track_id and, per K, its values (``<name>_k<K>``)."""
-        import pyarrow as pa
-
-        cols: dict[str, object] = {"scenario_id": pa.array(self.scenario_id, pa.string()),
-                                   "track_id": pa.array(self.track_id, pa.string())}
-        if isinstance(self.metrics, ForecastingMetrics):
-            for v in self.metrics.per_agent:
-                names = ["best_mode", "min_ade", "min_fde", "miss"]
-                if not np.isnan(v.probability).all():
-                    names += ["probability", "brier_min_ade", "brier_min_fde"]
-                    if self.metrics.config.p_metrics:
-                        names += ["p_min_ade", "p_min_fde", "p_miss"]
-                if not np.isnan(v.dac).all():
-                    names.append("dac")
-                for name in names:
-                    cols[f"{name}_k{v.k}"] = pa.array(getattr(v, name))
-        else:
-            offsets = np.searchsorted(np.asarray(self.scenario_id, dtype=object),
-                                      np.asarray(sorted(set(self.scenario_id)), dtype=object))
-            counts = np.diff(np.r_[offsets, len(self.scenario_id)])
-            for v in self.metrics.per_scenario:
-                cols[f"best_world_k{v.k}"] = pa.array(np.repeat(v.best_world, counts))
-                for name in ("actor_ade", "actor_fde", "actor_miss", "actor_collided"):
-                    cols[f"{name[6:]}_k{v.k}"] = pa.array(getattr(v, name))
-        return pa.table(cols)
-
 
 # ------------------------------------------------------------------------------------------------
 # Scoring
@@ -103,8 +70,7 @@ def _rasters(map_dir: str | os.PathLike[str], cities: list[str]) -> DrivableRast
     if "" in names:
         raise GroundTruthError("the DAC needs each sequence's city: give the raw AV1 CSVs as ground truth "
                                "(shard folders do not record the city)")
-    rasters = tuple(DrivableRaster.from_map_dir(map_dir, c) for c in names)
-    return DrivableRasters(rasters, np.array([names.index(c) for c in cities], np.int64))
+    return read_drivable_rasters(map_dir, cities)
 
 
 def score_argoverse(
@@ -224,8 +190,7 @@ def score_argoverse(
             if any(scenario_map[s] is None for s in order):
                 raise GroundTruthError("the AV2 DAC needs each scenario's map: give raw scenario folders as "
                                        "ground truth (shard folders do not hold the drivable areas)")
-            drivable = DrivablePolygons.from_map_features([scenario_map[s] for s in order],
-                                                          np.searchsorted(np.array(order), scen))
+            drivable = drivable_polygons([scenario_map[s] for s in order], np.searchsorted(np.array(order), scen))
         metrics: ForecastingMetrics | MultiWorldMetrics = compute_forecasting_metrics(
             preds.forecasts(rows), gt, config, drivable=drivable)
     else:
@@ -240,40 +205,3 @@ def score_argoverse(
         scenario_id=tuple(preds.scenario_ids[s] for s in scen), track_id=tuple(preds.track_ids[r] for r in rows),
         missing=missing, num_ground_truth_scenarios=n_seen, predictions_source=preds.source,
     )
-
-
-# ------------------------------------------------------------------------------------------------
-# Reports
-# ------------------------------------------------------------------------------------------------
-_SINGLE = (("minADE", "min_ade"), ("minFDE", "min_fde"), ("MR", "miss_rate"), ("brier-minFDE", "brier_min_fde"),
-           ("brier-minADE", "brier_min_ade"), ("p-minADE", "p_min_ade"), ("p-minFDE", "p_min_fde"),
-           ("p-MR", "p_miss_rate"), ("DAC", "dac"))
-_MULTI = (("avgMinADE", "avg_min_ade"), ("avgMinFDE", "avg_min_fde"), ("actorMR", "actor_miss_rate"),
-          ("actorCR", "actor_collision_rate"), ("avgBrierMinFDE", "avg_brier_min_fde"))
-
-
-def format_table(result: ArgoverseScoreResult | ForecastingMetrics | MultiWorldMetrics) -> str:
-    """One row per K with the computed metrics (columns that were not computed are left out)."""
-    metrics = result.metrics if isinstance(result, ArgoverseScoreResult) else result
-    rows = [b.to_dict() for b in metrics.breakdowns]
-    spec = _SINGLE if isinstance(metrics, ForecastingMetrics) else _MULTI
-    cols = [(label, key) for label, key in spec if any(key in r for r in rows)]
-    count = "num_objects" if isinstance(metrics, ForecastingMetrics) else "num_actors"
-    header = ["K", *(c[0] for c in cols), "objects" if count == "num_objects" else "actors"]
-    body = [[str(r["k"]), *(f"{r[k]:.4f}" if k in r else "" for _, k in cols), str(r[count])] for r in rows]
-    widths = [max(len(header[i]), *(len(b[i]) for b in body)) for i in range(len(header))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(line, widths, strict=True)) for line in [header, *body]]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-def write_json(result: ArgoverseScoreResult, path: str | os.PathLike[str]) -> Path:
-    return write_text(path, json.dumps(result.to_dict(), indent=2) + "\n")
-
-
-def write_per_agent(result: ArgoverseScoreResult, path: str | os.PathLike[str]) -> Path:
-    import pyarrow.parquet as pq
-
-    with atomic_path(path) as tmp:
-        pq.write_table(result.per_agent_table(), tmp)
-    return Path(path)

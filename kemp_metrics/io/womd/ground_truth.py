@@ -20,25 +20,31 @@ from collections import deque
 from collections.abc import Callable, Collection, Container, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Literal, TypeVar
 
+from kemp_data.io.pool import WorkerProcesses
+from kemp_data.shards.reader import ShardError
+from kemp_data.shards.tracks import ScenarioTracks, iter_scenario_tracks
+from kemp_data.womd import PATTERNS, read_womd_file
 from kemp_metrics.errors import GroundTruthError
+from kemp_metrics.io.sources import default_workers, expand_sources, worker_processes
 
 T = TypeVar("T")
 
 __all__ = [
     "GroundTruthItem",
     "GroundTruthSource",
-    "WorkerPool",
     "iter_ground_truth",
     "load_scenario_tracks",
     "map_ground_truth",
+    "raw_files",
     "resolve_ground_truth",
+    "womd_workers",
 ]
 
-MANIFEST = "manifest.json"
-# Raw input files taken from a folder (the same as kemp-preprocess: kemp_data.womd.PATTERNS).
-RAW_PATTERNS = ("*.tfrecord", "*.tfrecord-*")
+RAW_PATTERNS = PATTERNS  # raw input files taken from a folder: the same as kemp-preprocess
+# What every worker task needs, imported when the worker starts.
+WORKER_PRELOAD = ("kemp_data.shards.tracks", "kemp_data.womd", "kemp_metrics.womd.metrics")
 
 
 @dataclass(frozen=True)
@@ -58,42 +64,14 @@ class GroundTruthItem:
     tracks: object | None  # kemp_data.shards.tracks.ScenarioTracks
 
 
-def expand_sources(paths: Sequence[str | os.PathLike[str]], *, patterns: Sequence[str], what: str, raw_kind: str,
-                   make: Callable[[Path, str], Any] = GroundTruthSource) -> list[Any]:
-    """Expand shard folders, raw folders and raw files into sources, in the given order (each folder's files
-    sorted, duplicates dropped). Shared by every dataset; `make(path, kind)` builds the dataset's source type.
-    """
-    if not paths:
-        raise GroundTruthError("no ground-truth path given")
-    sources: list[Any] = []
-    seen: set[Path] = set()
-    for item in paths:
-        p = Path(item)
-        if p.is_dir():
-            if (p / MANIFEST).is_file():
-                found = [make(p, "shards")]
-            else:
-                files = sorted({f for pat in patterns for f in p.glob(pat)
-                                if f.is_file() and not f.name.startswith(".")})
-                if not files:
-                    raise GroundTruthError(f"{p}: neither a shard folder (no {MANIFEST}) nor a folder of {what}")
-                found = [make(f, raw_kind) for f in files]
-        elif p.is_file():
-            found = [make(p.parent, "shards")] if p.name == MANIFEST else [make(p, raw_kind)]
-        else:
-            raise GroundTruthError(f"{p}: no such ground-truth file or folder")
-        for src in found:
-            key = src.path.resolve()
-            if key not in seen:
-                seen.add(key)
-                sources.append(src)
-    return sources
-
-
 def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[GroundTruthSource]:
     """Expand the given paths (shard folders, raw folders, raw files) into sources, in the given order."""
     return expand_sources(paths, patterns=RAW_PATTERNS, what=f"WOMD TFRecord files ({', '.join(RAW_PATTERNS)})",
-                          raw_kind="womd-tfrecord")
+                          raw_kind="womd-tfrecord", make=GroundTruthSource)
+
+
+def raw_files(sources: Sequence[GroundTruthSource]) -> list[Path]:
+    return [s.path for s in sources if s.kind == "womd-tfrecord"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -101,9 +79,6 @@ def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[Ground
 # ------------------------------------------------------------------------------------------------
 def _iter_womd_file(path: str, wanted: Container[str] | None) -> Iterator[GroundTruthItem]:
     """Every scenario of one raw file; tracks only for the wanted ones (None: all)."""
-    from kemp_data.shards.tracks import ScenarioTracks
-    from kemp_data.womd import read_womd_file
-
     for rec in read_womd_file(path, tracks_only=True):  # scoring needs no map: skip decoding it
         sid = rec.scene.scenario_id
         keep = wanted is None or sid in wanted
@@ -111,9 +86,6 @@ def _iter_womd_file(path: str, wanted: Container[str] | None) -> Iterator[Ground
 
 
 def _iter_shards(folder: Path, wanted: Container[str] | None) -> Iterator[GroundTruthItem]:
-    from kemp_data.shards.reader import ShardError
-    from kemp_data.shards.tracks import iter_scenario_tracks
-
     try:
         for st in iter_scenario_tracks(folder):
             keep = wanted is None or st.scenario_id in wanted
@@ -136,61 +108,13 @@ def _items(src: GroundTruthSource, wanted: Container[str] | None) -> Iterator[Gr
     return _checked(_iter_womd_file(str(src.path), wanted))
 
 
-def _init_worker() -> None:
-    import numba
-
-    numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
-    # Import what every task needs while the caller is still busy (e.g. reading its predictions).
-    import kemp_data.shards.tracks  # noqa: F401
-    import kemp_data.womd  # noqa: F401
-    import kemp_metrics.womd.metrics  # noqa: F401
-
-
-def _noop() -> None:
-    return None
-
-
-def _work(consume: Callable, wanted: Container[str] | None, path: str):  # noqa: ANN202
+def _work(consume: Callable, wanted: Container[str] | None, path: str):
     return consume(_checked(_iter_womd_file(path, wanted)))
 
 
-class WorkerPool:
-    """Worker processes for raw files ("spawn" start method), started at once.
-
-    Create it early: the processes start (interpreter, imports) while the caller does other work. A script
-    that uses it needs the usual ``if __name__ == "__main__":`` guard, as with any spawned processes.
-    """
-
-    def __init__(self, workers: int) -> None:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        self.workers = max(1, int(workers))
-        # spawn, not fork: this process may already run numba's and Arrow's thread pools.
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_init_worker)
-        for _ in range(self.workers):  # each submit starts one more process
-            self._pool.submit(_noop)
-
-    def submit(self, fn: Callable, *args):  # noqa: ANN202 - a concurrent.futures.Future
-        return self._pool.submit(fn, *args)
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-    def __enter__(self) -> WorkerPool:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def default_workers(sources: Sequence[GroundTruthSource]) -> int:
-    """Worker processes for raw files: one per core, up to one per file; none for small inputs."""
-    raw = [s.path for s in sources if s.kind == "womd-tfrecord"]
-    if len(raw) < 2 or sum(p.stat().st_size for p in raw) < 256 * 2**20:
-        return 1  # starting a process costs more than decoding a few hundred MB
-    return max(1, min(os.cpu_count() or 1, len(raw)))
+def womd_workers(workers: int) -> WorkerProcesses:
+    """Worker processes for raw WOMD files (`kemp_metrics.io.sources.worker_processes`), started at once."""
+    return worker_processes(workers, WORKER_PRELOAD)
 
 
 def _wanted(scenario_ids: Collection[str] | Container[str] | None) -> Container[str] | None:
@@ -207,11 +131,11 @@ def map_ground_truth(
     *,
     scenario_ids: Collection[str] | Container[str] | None = None,
     workers: int | None = 1,
-    pool: WorkerPool | None = None,
+    pool: WorkerProcesses | None = None,
 ) -> Iterator[T]:
     """``consume(items)`` for the scenarios of each raw file and of each shard folder, in input order.
 
-    With ``workers`` > 1 (or a `WorkerPool`), raw files are consumed in worker processes, at most two files
+    With ``workers`` > 1 (or a pool from `womd_workers`), raw files are consumed in worker processes, at most two files
     per worker ahead, so memory stays bounded by a few files; ``consume`` and ``scenario_ids`` are then
     pickled with every file's task (keep them light). Shard folders are always consumed in this process.
     workers: None picks `default_workers` (one per core for large raw inputs).
@@ -220,9 +144,9 @@ def map_ground_truth(
     wanted = _wanted(scenario_ids)
     n_raw = sum(s.kind == "womd-tfrecord" for s in sources)
     if pool is None:
-        n_workers = default_workers(sources) if workers is None else max(1, int(workers))
+        n_workers = default_workers(raw_files(sources)) if workers is None else max(1, int(workers))
         if n_workers > 1 and n_raw > 1:
-            with WorkerPool(min(n_workers, n_raw)) as own:
+            with womd_workers(min(n_workers, n_raw)) as own:
                 yield from map_ground_truth(paths, consume, scenario_ids=wanted, pool=own)
             return
         for src in sources:
@@ -264,7 +188,7 @@ def iter_ground_truth(
         files are decoded ahead in workers, see `map_ground_truth`).
     """
     sources = resolve_ground_truth(paths)
-    n_workers = default_workers(sources) if workers is None else max(1, int(workers))
+    n_workers = default_workers(raw_files(sources)) if workers is None else max(1, int(workers))
     if n_workers <= 1:
         wanted = frozenset(scenario_ids) if scenario_ids is not None else None
         for src in sources:

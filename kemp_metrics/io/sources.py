@@ -1,0 +1,76 @@
+"""Ground-truth paths → sources, and the worker processes that read raw files: shared by WOMD and Argoverse.
+
+A ground-truth path is a shard folder written by ``kemp-preprocess`` (it has a ``manifest.json``, or is that
+file), a raw file of the dataset, or a folder of raw files (those matching the dataset's patterns). Each
+dataset's reader (`kemp_metrics.io.womd.ground_truth`, `kemp_metrics.io.argoverse.ground_truth`) expands its
+paths with `expand_sources` and builds its own source type.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numba
+
+from kemp_data.io.fs import folder_files
+from kemp_data.io.pool import WorkerProcesses, start_context
+from kemp_metrics.errors import GroundTruthError
+
+__all__ = ["MANIFEST", "default_workers", "expand_sources", "worker_processes"]
+
+MANIFEST = "manifest.json"
+
+
+def expand_sources(paths: Sequence[str | os.PathLike[str]], *, patterns: Sequence[str], what: str, raw_kind: str,
+                   make: Callable[[Path, str], Any]) -> list[Any]:
+    """Expand shard folders, raw folders and raw files into sources, in the given order (each folder's files
+    sorted, duplicates dropped); `make(path, kind)` builds the dataset's source, kind "shards" or `raw_kind`."""
+    if not paths:
+        raise GroundTruthError("no ground-truth path given")
+    sources: list[Any] = []
+    seen: set[Path] = set()
+    for item in paths:
+        p = Path(item)
+        if p.is_dir():
+            if (p / MANIFEST).is_file():
+                found = [make(p, "shards")]
+            else:
+                files = folder_files(p, patterns)
+                if not files:
+                    raise GroundTruthError(f"{p}: neither a shard folder (no {MANIFEST}) nor a folder of {what}")
+                found = [make(f, raw_kind) for f in files]
+        elif p.is_file():
+            found = [make(p.parent, "shards")] if p.name == MANIFEST else [make(p, raw_kind)]
+        else:
+            raise GroundTruthError(f"{p}: no such ground-truth file or folder")
+        for src in found:
+            key = src.path.resolve()
+            if key not in seen:
+                seen.add(key)
+                sources.append(src)
+    return sources
+
+
+def default_workers(raw_files: Sequence[Path]) -> int:
+    """Worker processes for raw files: one per core, up to one per file; none for small inputs."""
+    if len(raw_files) < 2 or sum(p.stat().st_size for p in raw_files) < 256 * 2**20:
+        return 1  # starting a process costs more than decoding a few hundred MB
+    return max(1, min(os.cpu_count() or 1, len(raw_files)))
+
+
+def _init_worker(preload: Sequence[str]) -> None:
+    numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
+    for name in preload:  # what every task needs, imported while the caller is still busy
+        importlib.import_module(name)
+
+
+def worker_processes(workers: int, preload: Sequence[str] = ()) -> WorkerProcesses:
+    """Worker processes for raw files, all started at once (``spawn``: this process may already run numba's
+    and Arrow's thread pools). Create them early: they start (interpreter, imports) while the caller does
+    other work. A script that uses them needs the usual ``if __name__ == "__main__":`` guard."""
+    return WorkerProcesses(workers, context=start_context("spawn"), initializer=_init_worker,
+                           initargs=(tuple(preload),), warm=True)

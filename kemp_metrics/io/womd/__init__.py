@@ -1,0 +1,1 @@
+"""WOMD predictions (Parquet, MotionChallengeSubmission), submissions and ground truth: see `kemp_metrics.io`."""
