@@ -135,7 +135,7 @@ def main() -> int:
     from kemp_data.av1.vector_map import read_vector_map
     from kemp_data.av2 import parse_scenario_parquet, read_av2_scenario
     from kemp_data.av2.synthetic import write_synthetic_split
-    from kemp_data.conversion import convert_av1, convert_av2
+    from kemp_data.conversion import ConversionOptions, convert_av1, convert_av2
 
     tmp = Path(tempfile.mkdtemp(prefix="kemp-bench-av-"))
     work = args.workdir or tmp
@@ -186,12 +186,13 @@ def main() -> int:
                              ln.centerline[:, 0].max() + 1.9 >= b[0] and ln.centerline[:, 1].min() - 1.9 <= b[3]
                              and ln.centerline[:, 1].max() + 1.9 >= b[1]] for b in few], 1) / len(few)
     assert all(np.array_equal(vm.query_box(*b), scan(b)) for b in boxes[:100])
-    convert_av1(csvs[:5], tmp / "warm", overwrite=True)  # numba caches loaded outside the timings
+    # The numba caches, loaded outside the timings.
+    convert_av1(csvs[:5], tmp / "warm", options=ConversionOptions(overwrite=True))
     t = time.perf_counter()
-    s1 = convert_av1([av1_dir], tmp / "av1-shards", overwrite=True)
+    s1 = convert_av1([av1_dir], tmp / "av1-shards", options=ConversionOptions(overwrite=True))
     row("av1", "end to end: kemp-preprocess av1 (no map)", time.perf_counter() - t, n1, f"{s1.samples} samples")
     t = time.perf_counter()
-    s1m = convert_av1([av1_dir], tmp / "av1-shards-map", map_dir=map_dir, overwrite=True)
+    s1m = convert_av1([av1_dir], tmp / "av1-shards-map", map_dir=map_dir, options=ConversionOptions(overwrite=True))
     row("av1", "end to end: kemp-preprocess av1 --map-dir", time.perf_counter() - t, n1,
         f"incl. {load_s:.1f} s map load")
 
@@ -202,9 +203,9 @@ def main() -> int:
     row("av2", "kemp: parquet + map JSON -> Scene", _best(lambda: [read_av2_scenario(p) for p in scen]), n2)
     row("av2", "baseline: pandas groupby -> Scene", _best(lambda: [av2_pandas_scene(p) for p in scen], 1), n2,
         "same map parser")
-    convert_av2(scen[:3], tmp / "warm2", overwrite=True)
+    convert_av2(scen[:3], tmp / "warm2", options=ConversionOptions(overwrite=True))
     t = time.perf_counter()
-    s2 = convert_av2([av2_dir], tmp / "av2-shards", overwrite=True)
+    s2 = convert_av2([av2_dir], tmp / "av2-shards", options=ConversionOptions(overwrite=True))
     row("av2", "end to end: kemp-preprocess av2", time.perf_counter() - t, n2, f"{s2.samples} samples")
 
     info = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",

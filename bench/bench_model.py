@@ -36,7 +36,7 @@ SCENARIO = {"num_tracks": 48, "num_map_points": 8000, "num_to_predict": 8}
 
 def make_shards(workdir: Path, name: str, seeds: range) -> Path:
     """Synthetic WOMD scenarios (4 per file) → a shard folder, cached."""
-    from kemp_data.conversion import convert_womd
+    from kemp_data.conversion import ConversionOptions, convert_womd
     from kemp_data.womd.synthetic import write_synthetic_file
 
     out = workdir / f"{name}-shards"
@@ -48,7 +48,7 @@ def make_shards(workdir: Path, name: str, seeds: range) -> Path:
     chunks = [seeds[i : i + 4] for i in range(0, len(seeds), 4)]
     for i, chunk in enumerate(chunks):
         write_synthetic_file(raw / f"synthetic.tfrecord-{i:05d}-of-{len(chunks):05d}", chunk, **SCENARIO)
-    convert_womd([raw], out, overwrite=True)
+    convert_womd([raw], out, options=ConversionOptions(overwrite=True))
     return out
 
 

@@ -65,12 +65,12 @@ def main() -> int:
     args = ap.parse_args()
     from bench_womd_convert import _generate
 
-    from kemp_data.conversion import convert_womd
+    from kemp_data.conversion import ConversionOptions, convert_womd
 
     tmp = args.workdir or Path(tempfile.mkdtemp(prefix="kemp-bench-writers-"))
     tmp.mkdir(parents=True, exist_ok=True)
     files = _generate(tmp, args.scenarios, 2)
-    convert_womd(files, tmp / "shards", overwrite=True)
+    convert_womd(files, tmp / "shards", options=ConversionOptions(overwrite=True))
     n = json.loads((tmp / "shards" / "manifest.json").read_text())["totals"]["scenarios"]
     raw = sum(f.stat().st_size for f in files)
     print(f"# {n} scenarios, {raw / 1e6:.0f} MB of TFRecords; CPU ms per scenario, best of 3\n")

@@ -126,7 +126,7 @@ def _breakdown(files: list[Path], out: Path, fmt: str, repeat: int = 2) -> dict[
 def _real_rows(real: Path, n: int, workdir: Path, tmp: Path) -> dict[str, tuple[float, float, int, int]]:
     """End to end on a real scenario repeated n times (both shard formats, interleaved, best of 3): name ->
     (wall s, CPU s, samples, scenarios). Empty where the file is absent."""
-    from kemp_data.conversion import convert_womd
+    from kemp_data.conversion import ConversionOptions, convert_womd
     from kemp_data.io.tfrecord import encode_record, read_tfrecord
 
     if not real.exists():
@@ -140,7 +140,7 @@ def _real_rows(real: Path, n: int, workdir: Path, tmp: Path) -> dict[str, tuple[
     for _ in range(3):
         for fmt in ("parquet", "arrow"):
             t, c = time.perf_counter(), time.process_time()
-            summary = convert_womd([path], tmp / "real", overwrite=True, fmt=fmt)
+            summary = convert_womd([path], tmp / "real", options=ConversionOptions(overwrite=True, fmt=fmt))
             wall, cpu = time.perf_counter() - t, time.process_time() - c
             name = f"end to end, real scenario x{n}, {fmt}"
             if name not in best or cpu < best[name][1]:
@@ -172,8 +172,9 @@ def _peak_rss_convert(files: list[Path], out: Path) -> tuple[float, float]:
     """Run a conversion in a fresh process; return (peak RSS MB, seconds)."""
     # VmHWM of the new process image: ru_maxrss would include the parent's RSS inherited through fork.
     code = (
-        "import time; from kemp_data.conversion import convert_womd; t=time.perf_counter(); "
-        f"convert_womd({[str(f) for f in files]!r}, {str(out)!r}, overwrite=True); dt=time.perf_counter()-t; "
+        "import time; from kemp_data.conversion import ConversionOptions, convert_womd; t=time.perf_counter(); "
+        f"convert_womd({[str(f) for f in files]!r}, {str(out)!r}, options=ConversionOptions(overwrite=True)); "
+        "dt=time.perf_counter()-t; "
         "hwm=[ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0].split()[1]; "
         "print(int(hwm) / 1024, dt)"
     )
@@ -193,7 +194,7 @@ def main() -> int:
                          "(skipped where absent; default: the shared sample)")
     args = ap.parse_args()
 
-    from kemp_data.conversion import convert_womd
+    from kemp_data.conversion import ConversionOptions, convert_womd
     from kemp_data.io.tfrecord import read_tfrecord
     from kemp_data.womd._wire import decode_scenario_arrays
     from kemp_data.womd.adapter import decode_scenario
@@ -241,7 +242,8 @@ def main() -> int:
     row("protobuf decode -> Scene", _timeit(lambda: [decode_scenario(p, "protobuf") for p in payloads], repeat=1))
 
     out = tmp / "shards"
-    convert_womd(files[:1], tmp / "warmup", overwrite=True)  # load the numba caches outside the timings
+    # Load the numba caches outside the timings.
+    convert_womd(files[:1], tmp / "warmup", options=ConversionOptions(overwrite=True))
     results = {}
     # (decoder, shard format): the numba decoder with the default Parquet shards and with --format arrow, timed
     # in interleaved rounds (same data, same load), then the protobuf decoder once.
@@ -253,7 +255,7 @@ def main() -> int:
         for variant_round in rounds:
             for decoder, fmt in variant_round:
                 t, c = time.perf_counter(), time.process_time()
-                summary = convert_womd(files, out, overwrite=True, decoder=decoder, fmt=fmt)
+                summary = convert_womd(files, out, options=ConversionOptions(overwrite=True, fmt=fmt), decoder=decoder)
                 wall, cpu = time.perf_counter() - t, time.process_time() - c
                 best_wall, best_cpu = timing[(decoder, fmt)]
                 timing[(decoder, fmt)] = (min(best_wall, wall), min(best_cpu, cpu))

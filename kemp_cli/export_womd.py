@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from kemp_cli._common import fail_on_error
+from kemp_metrics.score.missing import MissingReport
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -61,8 +62,11 @@ def main(predictions: Path, out: Path, account_name: str, method_name: str, auth
                              allow_missing=allow_missing, scenarios_per_shard=scenarios_per_shard,
                              overwrite=overwrite)
     click.echo(result.describe())
-    if result.missing:
-        click.echo(f"missing from the predictions: {result.missing.describe()}", err=True)
+    missing = result.missing
+    if missing:
+        if not isinstance(missing, MissingReport):
+            raise TypeError(f"export_womd's result.missing is a {type(missing).__name__}, not a MissingReport")
+        click.echo(f"missing from the predictions: {missing.describe()}", err=True)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import click
 
@@ -45,7 +46,7 @@ def split_paths(paths: tuple[Path, ...]) -> tuple[list[Path], list[Path]]:
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda or cuda:N.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --out file.")
 def main(paths: tuple[Path, ...], out: Path, baseline: str | None, points: str, keep: int, nms_threshold: float,
-         nms_distance: str, batch_size: int, device: str, overwrite: bool) -> None:
+         nms_distance: Literal["final", "max", "mean"], batch_size: int, device: str, overwrite: bool) -> None:
     """Predict every sample of the shard folders with the checkpoints (several: an ensemble pooled by NMS).
 
     \b

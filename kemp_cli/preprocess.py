@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -11,16 +12,30 @@ from kemp_cli._common import fail_on_error, progress_bar, sigterm_as_interrupt
 from kemp_data.scene import ObjectType
 from kemp_data.vectorize.config import VectorizeConfig
 
+if TYPE_CHECKING:
+    from kemp_data.conversion import ConversionOptions
+
 _TYPES = [t.name.lower() for t in ObjectType if t != ObjectType.UNSET]
 
 
-def _config(dataset: str, targets: str, target_types: tuple[str, ...], neighbors: int, polylines: int,
-            points: int, break_m: float, signals: int) -> VectorizeConfig:
+# The shared options (`_shared_options`), split into the two objects they build: how vectors are cut, and how
+# the conversion runs and writes. Every command builds both the same way.
+_CONVERSION = ("fmt", "compression", "overwrite", "skip_corrupt", "workers", "resume", "executor", "address")
+
+
+def _config(dataset: str, targets: str, shared: dict[str, Any]) -> VectorizeConfig:
     return VectorizeConfig.for_dataset(
-        dataset, targets=targets, target_types=tuple(ObjectType[t.upper()] for t in target_types),
-        max_neighbors=neighbors, max_polylines=polylines, points_per_polyline=points, break_distance_m=break_m,
-        max_signals=signals,
+        dataset, targets=targets, target_types=tuple(ObjectType[t.upper()] for t in shared["target_types"]),
+        max_neighbors=shared["max_neighbors"], max_polylines=shared["max_polylines"],
+        points_per_polyline=shared["points_per_polyline"], break_distance_m=shared["break_distance"],
+        max_signals=shared["max_signals"],
     )
+
+
+def _options(shared: dict[str, Any], **more: Any) -> ConversionOptions:
+    from kemp_data.conversion import ConversionOptions  # the library loads when a command runs, not for --help
+
+    return ConversionOptions(**{k: shared[k] for k in _CONVERSION}, **more)
 
 
 def _vectorize_options(f):
@@ -89,11 +104,8 @@ def main() -> None:
               help="Cut each input file into shards of at most this many scenarios (0: one shard per file), so "
               "that a few large files still keep many workers busy.")
 @_vectorize_options
-def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: int, targets: str,
-         target_types: tuple[str, ...],
-         max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float,
-         max_signals: int, fmt: str, compression: str | None, overwrite: bool, skip_corrupt: bool, quiet: bool,
-         workers: int, resume: bool, executor: str, address: str | None) -> None:
+def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: int, targets: str, quiet: bool,
+         **shared: Any) -> None:
     """Convert WOMD Scenario TFRecord files (or folders of them) to shards in OUT.
 
     INPUTS may also be URLs of any fsspec file system (gs://bucket/womd/validation, s3://..., or a glob
@@ -104,25 +116,22 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: in
       kemp-preprocess womd /data/womd/validation --out shards/val --workers 8
       kemp-preprocess womd /data/womd/validation --out shards/val --workers 8 --resume   # after a crash
     """
-    from kemp_data.conversion import convert_womd
+    from kemp_data.conversion import convert_womd, expand_inputs
+    from kemp_data.io.fs import input_size
+    from kemp_data.womd import PATTERNS
 
     with fail_on_error(), sigterm_as_interrupt():
-        config = _config("womd", targets, target_types, max_neighbors, max_polylines, points_per_polyline,
-                         break_distance, max_signals)
-        from kemp_data.conversion import expand_inputs
-        from kemp_data.io.fs import input_size
-        from kemp_data.womd import PATTERNS
-
+        config = _config("womd", targets, shared)
+        options = _options(shared, records_per_shard=records_per_shard)
+        workers = options.workers
         files = expand_inputs(inputs, PATTERNS)
         total = sum(input_size(p) for p in files)
         if workers > len(files) and not records_per_shard:
             click.echo(f"note: {len(files)} input file(s) for {workers} workers: pass --records-per-shard N to cut "
                        "files into more shards", err=True)
         with progress_bar(total, disable=quiet) as update:
-            summary = convert_womd(inputs, out, config, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
-                                   decoder=decoder, progress=update, workers=workers,  # type: ignore[arg-type]
-                                   executor=executor, address=address, resume=resume,
-                                   records_per_shard=records_per_shard, compression=compression)
+            summary = convert_womd(inputs, out, config, options, decoder=decoder,  # type: ignore[arg-type]
+                                   progress=update)
     click.echo(summary.describe())
 
 
@@ -149,10 +158,7 @@ _PER_SHARD_HELP = "Scenarios per shard: each input folder's sorted files are cut
 @click.option("--per-shard", default=1000, show_default=True, help=_PER_SHARD_HELP)
 @_shared_options
 def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: float, targets: str,
-        per_shard: int, target_types: tuple[str, ...], max_neighbors: int, max_polylines: int,
-        points_per_polyline: int, break_distance: float, max_signals: int, fmt: str, compression: str | None,
-        overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int, resume: bool, executor: str,
-        address: str | None) -> None:
+        per_shard: int, quiet: bool, **shared: Any) -> None:
     """Convert Argoverse 1 forecasting CSVs (or folders of them) to shards in OUT.
 
     \b
@@ -163,18 +169,16 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
     from kemp_data.conversion import convert_av1
 
     with fail_on_error(), sigterm_as_interrupt():
-        config = _config("av1", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
-                         max_polylines, points_per_polyline, break_distance, max_signals)
+        config = _config("av1", "all" if targets == "all" else "tracks_to_predict", shared)
+        options = _options(shared)
         total = _total_bytes(inputs, PATTERNS)
         if map_dir is None:
             click.echo("note: no --map-dir given, so the samples carry no map (AV1 maps are the city files "
                        "pruned_argoverse_<CITY>_<ID>_vector_map.xml)", err=True)
         with progress_bar(total, disable=quiet) as update:
-            summary = convert_av1(inputs, out, config, map_dir=map_dir,
+            summary = convert_av1(inputs, out, config, options, map_dir=map_dir,
                                   targets="agent" if targets == "all" else targets,  # type: ignore[arg-type]
-                                  per_shard=per_shard, map_radius_m=map_radius, fmt=fmt, overwrite=overwrite,
-                                  skip_corrupt=skip_corrupt, progress=update, workers=workers,
-                                  executor=executor, address=address, resume=resume, compression=compression)
+                                  per_shard=per_shard, map_radius_m=map_radius, progress=update)
     click.echo(summary.describe())
 
 
@@ -185,10 +189,7 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
               help="The focal track; or the focal and the scored tracks; or every track valid at the current step.")
 @click.option("--per-shard", default=1000, show_default=True, help=_PER_SHARD_HELP)
 @_shared_options
-def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, target_types: tuple[str, ...],
-        max_neighbors: int, max_polylines: int, points_per_polyline: int, break_distance: float, max_signals: int,
-        fmt: str, compression: str | None, overwrite: bool, skip_corrupt: bool, quiet: bool, workers: int,
-        resume: bool, executor: str, address: str | None) -> None:
+def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, quiet: bool, **shared: Any) -> None:
     """Convert Argoverse 2 scenarios to shards in OUT.
 
     INPUTS are scenario folders (scenario_<id>.parquet + log_map_archive_<id>.json), folders of scenario
@@ -202,15 +203,13 @@ def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, targe
     from kemp_data.conversion import convert_av2
 
     with fail_on_error(), sigterm_as_interrupt():
-        config = _config("av2", "all" if targets == "all" else "tracks_to_predict", target_types, max_neighbors,
-                         max_polylines, points_per_polyline, break_distance, max_signals)
+        config = _config("av2", "all" if targets == "all" else "tracks_to_predict", shared)
+        options = _options(shared)
         total = _total_bytes(inputs, PATTERNS)
         with progress_bar(total, disable=quiet) as update:
-            summary = convert_av2(inputs, out, config,
+            summary = convert_av2(inputs, out, config, options,
                                   targets="focal" if targets == "all" else targets,  # type: ignore[arg-type]
-                                  per_shard=per_shard, fmt=fmt, overwrite=overwrite, skip_corrupt=skip_corrupt,
-                                  progress=update, workers=workers, executor=executor, address=address,
-                                  resume=resume, compression=compression)
+                                  per_shard=per_shard, progress=update)
     click.echo(summary.describe())
 
 

@@ -91,11 +91,11 @@ def main(shards: tuple[Path, ...], val: tuple[Path, ...], run_dir: Path, config_
                 model[key] = value
         if variant is not None and keyframes is None and "num_keyframes" in model and variant in ("LSTM", "MLP"):
             model["num_keyframes"] = 0  # the baselines have none, whatever the file says for a KEMP variant
-        for key, value in (("max_steps", max_steps), ("batch_size", batch_size), ("seed", seed),
-                           ("learning_rate", learning_rate), ("num_workers", num_workers), ("val_every", val_every),
-                           ("device", device)):
-            if value is not None:
-                training[key] = value
+        for key, setting in (("max_steps", max_steps), ("batch_size", batch_size), ("seed", seed),
+                             ("learning_rate", learning_rate), ("num_workers", num_workers), ("val_every", val_every),
+                             ("device", device)):
+            if setting is not None:
+                training[key] = setting
         model_config = model_config_for_shards(list(shards), **model)
         result = train(list(shards), run_dir, model_config, TrainConfig.from_dict(training),
                        val_folders=list(val), resume=resume, echo=None if quiet else click.echo)

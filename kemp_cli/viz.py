@@ -4,6 +4,7 @@ predictions and their keyframes (docs/viz.md)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import click
 
@@ -45,9 +46,9 @@ MAX_PIXELS = 16_384 * 16_384
               help="What SOURCE is [default: recognised from it].")
 @click.option("--map-dir", type=click.Path(path_type=Path), help="Argoverse 1: the city vector-map folder.")
 def main(source: Path, out: Path, scenario_ids: tuple[str, ...], grid: int | None, columns: int | None,
-         predictions: Path | None, keyframes: int | None, tracks: tuple[str, ...], agents: str,
-         radius: float | None, fit: str, size_in: float, dpi: float, fmt: str | None, legend: bool, title: bool,
-         kind: str | None, map_dir: Path | None) -> None:
+         predictions: Path | None, keyframes: int | None, tracks: tuple[str, ...],
+         agents: Literal["all", "targets"], radius: float | None, fit: Literal["targets", "all"], size_in: float,
+         dpi: float, fmt: str | None, legend: bool, title: bool, kind: str | None, map_dir: Path | None) -> None:
     """Draw one scenario of SOURCE (or a grid of several) to --out.
 
     \b

@@ -217,9 +217,9 @@ def _check(cond: bool, where: str, msg: str) -> None:
         raise SceneError(f"{where}: {msg}")
 
 
-def _check_array(where: str, name: str, a: np.ndarray, dtype: type, shape: tuple[int | None, ...]) -> None:
+def _check_array(where: str, name: str, a: object, dtype: type, shape: tuple[int | None, ...]) -> None:
     ok = isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == len(shape)
-    if ok:
+    if ok and isinstance(a, np.ndarray):
         for got, want in zip(a.shape, shape, strict=True):  # (a plain loop: ~30 arrays per scene)
             if want is not None and got != want:
                 ok = False

@@ -101,6 +101,22 @@ class ModelConfig:
         object.__setattr__(self, "log_sigma_range", (lo, hi))
 
     @property
+    def resolved_num_keyframes(self) -> int:
+        """num_keyframes as an int: __post_init__ replaces None with the variant's default on every built config."""
+        k = self.num_keyframes
+        if k is None:
+            raise RuntimeError("ModelConfig.num_keyframes is None: the config was not built through its constructor")
+        return k
+
+    @property
+    def resolved_keyframe_decoder(self) -> str:
+        """keyframe_decoder as a str: __post_init__ replaces None with the variant's decoder on every built config."""
+        dec = self.keyframe_decoder
+        if dec is None:
+            raise RuntimeError("ModelConfig.keyframe_decoder is None: the config was not built through its constructor")
+        return dec
+
+    @property
     def uses_keyframes(self) -> bool:
         return bool(self.num_keyframes)
 
@@ -112,7 +128,9 @@ class ModelConfig:
     @property
     def interval_steps(self) -> int:
         """t = T / k, the steps of one keyframe interval (T when there are no keyframes)."""
-        return self.num_future // self.num_keyframes if self.uses_keyframes else self.num_future
+        if not self.uses_keyframes:
+            return self.num_future
+        return self.num_future // self.resolved_num_keyframes
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

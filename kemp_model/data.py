@@ -74,7 +74,7 @@ def read_shard_info(folders: Sequence[str | os.PathLike[str]]) -> ShardInfo:
                      num_samples=samples, shards=tuple(shards))
 
 
-def _identity(batch: dict) -> dict:
+def _identity(batch: Any) -> Any:  # with batch_size=None, the loader passes each batch (a dict) as is
     return batch
 
 

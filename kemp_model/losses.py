@@ -62,16 +62,20 @@ def trajectory_loss(pred: Prediction, gt: Tensor, valid: Tensor, best: Tensor | 
 def keyframe_loss(pred: Prediction, gt: Tensor, valid: Tensor, best: Tensor) -> Tensor:
     """L_key: NLL of the ground truth at the keyframe steps under the keyframe predictor's Gaussians of the
     mode chosen for L_traj. gt (B, T, 2), valid (B, T), best (B,) → scalar."""
-    steps = pred.key_steps  # (k,)
+    steps, key_mean, key_log_sigma, key_rho = pred.key_steps, pred.key_mean, pred.key_log_sigma, pred.key_rho
+    if steps is None or key_mean is None or key_log_sigma is None or key_rho is None:
+        raise ValueError("keyframe_loss needs a prediction with keyframes (its key_* fields are None: k = 0)")
     validf = valid.to(gt.dtype)
-    nll = gaussian_nll(gt[:, steps], _take(pred.key_mean, best), _take(pred.key_log_sigma, best),
-                       _take(pred.key_rho, best))  # (B, k)
+    nll = gaussian_nll(gt[:, steps], _take(key_mean, best), _take(key_log_sigma, best),
+                       _take(key_rho, best))  # (B, k)
     return _sample_mean((nll * validf[:, steps]).sum(-1), validf.amax(-1))
 
 
 def consistency_loss(pred: Prediction, valid: Tensor) -> Tensor:
     """L_cons: squared distance between the keyframes of the whole-trajectory predictor and those of the
     keyframe predictor, summed over keyframes, averaged over modes. valid (B, T) → scalar."""
+    if pred.key_steps is None or pred.key_mean is None:
+        raise ValueError("consistency_loss needs a prediction with keyframes (its key_* fields are None: k = 0)")
     whole = pred.mean[:, :, pred.key_steps]  # (B, N, k, 2)
     sq = ((whole - pred.key_mean) ** 2).sum(-1).sum(-1).mean(-1)  # (B,)
     return _sample_mean(sq, valid.to(sq.dtype).amax(-1))

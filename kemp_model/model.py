@@ -212,7 +212,8 @@ class WholeTrajectoryPredictor(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         d, t = cfg.hidden_size, cfg.interval_steps
-        self.separable, self.k, self.t, self.scale = cfg.separable, cfg.num_keyframes, t, cfg.position_scale_m
+        self.separable, self.t, self.scale = cfg.separable, t, cfg.position_scale_m
+        self.k = cfg.resolved_num_keyframes
         self.outputs = t if cfg.separable else t - 1  # states predicted per interval
         if self.outputs:  # KEMP-I with k = T has nothing to predict: every state is a keyframe
             self.net = mlp([d + 2 + 2 + 1 + (2 if cfg.separable else 0), d, d])
@@ -274,7 +275,8 @@ class KempModel(nn.Module):
         self.score = nn.Linear(d, 1, bias=False)  # a shared bias would cancel in the softmax
         k, t = cfg.num_keyframes, cfg.interval_steps
         # k = 0: one decoder over all T steps (the no-keyframe baseline); else the keyframe predictor.
-        self.keyframes = SequenceDecoder(cfg.keyframe_decoder, k or cfg.num_future, t if k else 1, cfg)
+        decoder = cfg.resolved_keyframe_decoder
+        self.keyframes = SequenceDecoder(decoder, k or cfg.num_future, t if k else 1, cfg)
         self.whole = WholeTrajectoryPredictor(cfg) if k else None
 
     def forward(self, batch: dict[str, Tensor]) -> Prediction:

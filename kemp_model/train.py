@@ -25,12 +25,13 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from kemp_data.io.atomic import WriteError, atomic_path, write_failure_reason, write_text
+from kemp_metrics.errors import PredictionError
 from kemp_metrics.score.argoverse import score_argoverse
 from kemp_metrics.score.womd import score_womd
 from kemp_model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -39,6 +40,9 @@ from kemp_model.data import ShardDataset, ShardInfo, make_loader, read_shard_inf
 from kemp_model.losses import kemp_loss
 from kemp_model.model import INPUT_COLUMNS, KempModel
 from kemp_model.predict import ModelPredictor, displacement_metrics, iter_predictions, resolve_device, write_predictions
+
+if TYPE_CHECKING:
+    from kemp_metrics.argoverse.config import Dataset
 
 __all__ = ["TrainResult", "evaluate", "model_config_for_shards", "train"]
 
@@ -162,7 +166,14 @@ def _scorer(info: ShardInfo) -> Callable[[Path, Sequence, np.ndarray], dict[str,
     def argoverse(path: Path, folders: Sequence, scenarios: np.ndarray) -> dict[str, float]:
         if len(np.unique(scenarios)) != len(scenarios):
             return {}
-        rows = score_argoverse(path, list(folders), dataset=info.dataset, allow_missing=True).to_dict()["metrics"]
+        dataset: Dataset
+        if info.dataset == "av1":
+            dataset = "av1"
+        elif info.dataset == "av2":
+            dataset = "av2"
+        else:  # what score_argoverse says of any other dataset
+            raise PredictionError(f"dataset must be 'av1' or 'av2', not {info.dataset!r}")
+        rows = score_argoverse(path, list(folders), dataset=dataset, allow_missing=True).to_dict()["metrics"]
         k6 = next((r for r in rows if r.get("k") == 6), None)
         keys = ("min_ade", "min_fde", "miss_rate", "brier_min_fde")
         return {f"{info.dataset}_{k}": float(k6[k]) for k in keys if k6 and k in k6}

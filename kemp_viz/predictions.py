@@ -18,6 +18,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, overload
 
 import numpy as np
 import pyarrow as pa
@@ -123,9 +124,17 @@ def _point_steps(path: Path, view: SceneView, length: int, track: object) -> np.
                    f"which has {f} future steps (expected {want} points); the predictions do not match it")
 
 
+@overload
 def read_scenario_predictions(path: str | os.PathLike[str], views: Sequence[SceneView], *,
                               keyframe_steps: Sequence[int] | None = None,
-                              require: bool = True) -> list[ScenarioPredictions | None]:
+                              require: Literal[True] = True) -> list[ScenarioPredictions]: ...
+@overload
+def read_scenario_predictions(path: str | os.PathLike[str], views: Sequence[SceneView], *,
+                              keyframe_steps: Sequence[int] | None = None,
+                              require: bool) -> list[ScenarioPredictions | None]: ...
+def read_scenario_predictions(path: str | os.PathLike[str], views: Sequence[SceneView], *,
+                              keyframe_steps: Sequence[int] | None = None,
+                              require: bool = True) -> list[ScenarioPredictions] | list[ScenarioPredictions | None]:
     """The predictions of each view's scenario from a predictions Parquet file (or folder of them).
 
     keyframe_steps: override the file's ``kemp_keyframe_steps`` metadata (an empty sequence: no keyframes).
@@ -172,9 +181,10 @@ def read_scenario_predictions(path: str | os.PathLike[str], views: Sequence[Scen
                 raise VizError(f"{path}: no predictions for scenario {view.scenario_id!r} (of {view.source})")
             out.append(None)
             continue
-        index_of = ({n: i for i, n in enumerate(view.track_name)} if view.track_name and isinstance(tid[rows[0]], str)
-                    else {int(t): i for i, t in enumerate(view.track_id)})
-        agents: dict[object, list[int]] = {}
+        index_of: dict[int | str, int] = (
+            {n: i for i, n in enumerate(view.track_name)} if view.track_name and isinstance(tid[rows[0]], str)
+            else {int(t): i for i, t in enumerate(view.track_id)})
+        agents: dict[int | str, list[int]] = {}  # track id: row numbers
         for r in rows:
             agents.setdefault(tid[r], []).append(r)
         found = []

@@ -34,7 +34,9 @@ from kemp_viz.predictions import ScenarioPredictions
 from kemp_viz.scene_view import SceneView
 
 if TYPE_CHECKING:
+    from matplotlib.artist import Artist
     from matplotlib.axes import Axes
+    from matplotlib.collections import Collection
     from matplotlib.figure import Figure
 
 __all__ = ["FORMATS", "RenderOptions", "draw_scenario", "render_grid", "render_scenario", "save_figure",
@@ -201,6 +203,7 @@ def _draw_map(ax: Axes, view: SceneView) -> None:
         elif cat in ("lane", "road_line", "road_edge") and len(pts) == 1:
             dots.setdefault(style.line_style(int(t))[0], []).append(pts)
     order = {"drivable_area": 0.1, "driveway": 0.2, "crosswalk": 0.3, "speed_bump": 0.4}
+    coll: Collection  # the polygons' PolyCollection, then the lines' LineCollection
     for cat, polys in polygons.items():
         fill = style.POLYGON_FILL[cat]
         coll = PolyCollection(polys, facecolors=fill, edgecolors=style.ROAD_LINE_WHITE if cat == "crosswalk" else fill,
@@ -244,7 +247,7 @@ def _draw_agents(ax: Axes, view: SceneView, shown: np.ndarray, targets: np.ndarr
         if segs:
             colors = [style.AGENT_COLORS.get(int(view.object_type[i]), style.AGENT_COLORS[0])
                       for i in shown[~is_target] if len(view.history(i)) >= 2]
-            coll = LineCollection(segs, colors=colors, linewidths=0.8, alpha=0.5, zorder=2.5)
+            coll: Collection = LineCollection(segs, colors=colors, linewidths=0.8, alpha=0.5, zorder=2.5)
             coll.set_gid("history-others")
             ax.add_collection(coll)
     if len(shown) == 0:
@@ -317,8 +320,8 @@ def _draw_legend(ax: Axes, view: SceneView, predictions: ScenarioPredictions | N
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [Patch(facecolor=style.AGENT_COLORS[t], edgecolor=style.AGENT_EDGE, label=_type_name(t))
-               for t in sorted(set(view.object_type.tolist())) if t in style.AGENT_COLORS]
+    handles: list[Artist] = [Patch(facecolor=style.AGENT_COLORS[t], edgecolor=style.AGENT_EDGE, label=_type_name(t))
+                             for t in sorted(set(view.object_type.tolist())) if t in style.AGENT_COLORS]
     handles += [Patch(facecolor="none", edgecolor=style.TARGET_EDGE, label="target"),
                 Line2D([], [], color=style.HISTORY, lw=style.WIDTH_HISTORY, label="history"),
                 Line2D([], [], color=style.GROUND_TRUTH, lw=style.WIDTH_GROUND_TRUTH, label="ground truth")]

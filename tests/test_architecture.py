@@ -1,6 +1,7 @@
 """The house's rules (docs/architecture.md), checked on every run: the layers (import-linter contracts in
-pyproject.toml), the lint (ruff, with RUF100: no `# noqa` for a rule that is not enabled), and imports at the
-top of library modules (inside a function only for an optional extra, or behind a platform guard)."""
+pyproject.toml), the lint (ruff, with RUF100: no `# noqa` for a rule that is not enabled), the types (mypy over
+the library packages), imports at the top of library modules (inside a function only for an optional extra, or
+behind a platform guard), and tests that import helpers (tests/_support), never each other."""
 
 from __future__ import annotations
 
@@ -30,6 +31,13 @@ def test_layers_hold():
     run = subprocess.run([_tool("lint-imports"), "--no-cache"], cwd=REPO, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
     assert "0 broken" in run.stdout
+
+
+@pytest.mark.slow  # a minute on 2 cores
+def test_types_check():
+    """mypy over the library packages ([tool.mypy] in pyproject.toml)."""
+    run = subprocess.run([_tool("mypy"), "--no-incremental"], cwd=REPO, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
 
 
 def test_ruff_is_clean():
@@ -80,3 +88,19 @@ def test_every_package_is_in_the_wheel():
     missing = [str(d.relative_to(REPO)) for d in folders
                if any(d.glob("*.py")) and not (d / "__init__.py").is_file()]
     assert not missing, f"folders of modules without __init__.py (left out of the wheel): {missing}"
+
+
+def test_tests_import_helpers_not_other_tests():
+    """Tests mirror the packages (tests/data, tests/metrics, tests/model, tests/viz, tests/cli); what they share
+    lives in tests/_support, so no test module imports another test module or a conftest."""
+    tests = REPO / "tests"
+    found = []
+    for f in sorted(tests.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            for name in names:
+                last = name.split(".")[-1]
+                if last.startswith("test_") or last == "conftest":
+                    found.append(f"{f.relative_to(REPO)}:{node.lineno} imports {name}")
+    assert not found, "\n".join(found)

@@ -9,7 +9,9 @@ from pathlib import Path
 
 from kemp_data.av1.adapter import Av1FormatError, TargetMode, parse_sequence_csv, scene_from_sequence
 from kemp_data.av1.vector_map import VectorMap, VectorMapError, find_city_map, read_vector_map
+from kemp_data.io.fs import InputPath
 from kemp_data.io.stats import ReadStats
+from kemp_data.io.tfrecord import Span
 from kemp_data.scene import Scene
 
 PATTERNS = ("*.csv",)
@@ -49,7 +51,8 @@ class Av1Reader:
     map_around_all: bool
     skip_corrupt: bool
 
-    def __call__(self, path: Path, stats: ReadStats, span: object = None) -> Iterator[Scene]:
+    def __call__(self, path: InputPath, stats: ReadStats, span: Span | None = None) -> Iterator[Scene]:
+        path = Path(path)  # local files only (URLs are for WOMD TFRecords)
         stats.records += 1
         try:
             seq = parse_sequence_csv(path)

@@ -106,8 +106,8 @@ def parse_scenario_parquet(path: str | os.PathLike[str]) -> Av2Scenario:
         raise Av2FormatError(f"{path}: empty file (not a parquet file)")
     try:
         pf = pq.ParquetFile(pa.BufferReader(data))
-        names = set(pf.schema_arrow.names)
-        missing = [c for c in COLUMNS if c not in names]
+        schema_names = set(pf.schema_arrow.names)
+        missing = [c for c in COLUMNS if c not in schema_names]
         if missing:
             raise Av2FormatError(f"{path}: missing column(s) {', '.join(missing)}")
         table = pf.read(columns=list(COLUMNS))

@@ -188,8 +188,8 @@ def map_features_from_json(data: Mapping[str, Any], where: str = "map", *, spaci
         add(lid, MapKind.LANE, LANE_TYPE_MAP[lane_type], center,
             _id_list(w, lane["predecessors"], "predecessors"), _id_list(w, lane["successors"], "successors"),
             int(LaneFlag.INTERSECTION) if lane["is_intersection"] else 0)
-    for fid, ptype, pts in boundaries:
-        add(fid, MapKind.ROAD_LINE, ptype, pts)
+    for fid, boundary_type, pts in boundaries:
+        add(fid, MapKind.ROAD_LINE, boundary_type, pts)
 
     items = []
     for key, pc in crossings.items():

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 from kemp_data import __version__
 from kemp_data.conversion.results import ConversionError
-from kemp_data.io.fs import as_input, expand_url, folder_files, input_identity, input_size, is_url
+from kemp_data.io.fs import InputPath, as_input, expand_url, folder_files, input_identity, input_size, is_url
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import samples_file, tracks_file
@@ -36,7 +36,7 @@ class SceneReader(Protocol):
     consecutive spans of at most `max_records` records covering the file (None when it cannot be cut).
     """
 
-    def __call__(self, path: Path, stats: ReadStats, span: Span | None = None) -> Iterator[Scene]: ...
+    def __call__(self, path: InputPath, stats: ReadStats, span: Span | None = None) -> Iterator[Scene]: ...
 
 
 def expand_inputs(inputs: Sequence[str | os.PathLike[str]], patterns: Sequence[str]) -> list[Path]:

@@ -99,6 +99,13 @@ class ConversionSummary:
     def bytes_read(self) -> int:
         return sum(s.bytes for s in self.sources)
 
+    def source_files(self) -> list[InputFile | SourceResult]:
+        """The manifest's sources: each input file of a grouped shard, else the shard's result itself."""
+        files: list[InputFile | SourceResult] = []
+        for s in self.sources:
+            files.extend(s.inputs if s.inputs else [s])
+        return files
+
     @property
     def skipped_records(self) -> int:
         return sum(s.skipped_records for s in self.sources)
@@ -134,7 +141,7 @@ class ConversionSummary:
             lines += [f"    {skip_location(path, offset)}: {why}" for path, offset, why in skips[:MAX_SKIPS_SHOWN]]
             if len(skips) > MAX_SKIPS_SHOWN:
                 lines.append(f"    ... and {len(skips) - MAX_SKIPS_SHOWN} more")
-        empty = [s.path for s in self.sources for s in (s.inputs or [s]) if s.records == 0 and not s.skipped_records]
+        empty = [f.path for f in self.source_files() if f.records == 0 and not f.skipped_records]
         if empty:
             shown = ", ".join(map(str, empty[:5])) + (", ..." if len(empty) > 5 else "")
             lines.append(f"  note: {len(empty)} input file(s) held no record at all (empty files?): {shown}")

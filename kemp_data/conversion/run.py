@@ -19,7 +19,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from kemp_data.conversion.executors import EXECUTORS, ProcessExecutor, RayExecutor
+from kemp_data.conversion.executors import ProcessExecutor, RayExecutor
+from kemp_data.conversion.options import ConversionOptions
 from kemp_data.conversion.plan import Job, SceneReader, ShardTask, expand_inputs, fingerprint, plan_tasks
 from kemp_data.conversion.results import (
     ConversionError,
@@ -41,7 +42,6 @@ from kemp_data.conversion.staging import (
 from kemp_data.conversion.worker import write_shard
 from kemp_data.io.fs import is_url
 from kemp_data.shards.manifest import SAMPLES_DIR, TRACKS_DIR
-from kemp_data.shards.writer import FORMATS, resolve_compression
 from kemp_data.vectorize.config import VectorizeConfig
 
 
@@ -53,44 +53,25 @@ def convert(
     reader: SceneReader,
     patterns: Sequence[str],
     config: VectorizeConfig,
-    fmt: str = "parquet",
-    overwrite: bool = False,
+    options: ConversionOptions | None = None,
     progress: Callable[[int, int], None] | None = None,
     extra_manifest: dict[str, Any] | None = None,
     group: Callable[[list[Path]], list[list[Path]]] | None = None,
-    workers: int = 1,
-    executor: str = "local",
-    address: str | None = None,
-    resume: bool = False,
-    records_per_shard: int | None = None,
-    compression: str | None = None,
 ) -> ConversionSummary:
     """Convert input files to a shard folder. `progress(bytes_done, scenarios_done)` is called as work finishes.
 
-    `group` (optional) splits the sorted input files into the files of each shard (e.g. `chunk_files`);
-    by default every input file is its own shard. `workers` processes (or Ray tasks with `executor="ray"`,
-    on the cluster at `address` if given) convert shards in parallel; `records_per_shard` cuts large files
-    into shards of at most that many records (readers with `spans`: WOMD). `resume` continues an
-    interrupted run of the same inputs and options. `compression`: a codec of
-    `kemp_data.shards.writer.COMPRESSIONS[fmt]` (None: the format's default; recorded in the manifest). The
-    output never depends on workers or executor.
+    `options` (`ConversionOptions`): format, compression, overwrite / resume, workers and executor, records per
+    shard. `group` (optional) splits the sorted input files into the files of each shard (e.g. `chunk_files`);
+    by default every input file is its own shard, or its record spans of at most `options.records_per_shard`
+    records (readers with `spans`: WOMD). The output never depends on workers or executor.
     """
-    if fmt not in FORMATS:
-        raise ConversionError(f"unknown format {fmt!r} (choose from {', '.join(FORMATS)})")
-    try:
-        compression = resolve_compression(fmt, compression)
-    except ValueError as exc:
-        raise ConversionError(str(exc)) from None
-    if executor not in EXECUTORS:
-        raise ConversionError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
+    opts = options or ConversionOptions()
+    fmt, workers, executor, address = opts.fmt, opts.workers, opts.executor, opts.address
+    records_per_shard, compression = opts.records_per_shard, opts.resolved_compression
     for option, value in (("max-neighbors", config.max_neighbors), ("max-polylines", config.max_polylines),
                           ("max-signals", config.max_signals)):
         if value < 1:  # a 0-size array column: Arrow's fixed-size lists cannot hold one
             raise ConversionError(f"--{option} must be >= 1, not {value}")
-    if workers < 1:
-        raise ConversionError(f"workers must be >= 1, not {workers}")
-    if records_per_shard is not None and records_per_shard < 0:
-        raise ConversionError(f"records per shard must be >= 1 (or 0: whole files), not {records_per_shard}")
     extra = {**(extra_manifest or {}), "compression": compression,
              **({"records_per_shard": records_per_shard} if records_per_shard else {})}
     files = expand_inputs(inputs, patterns)
@@ -117,7 +98,7 @@ def convert(
         owns_staging = keep_staging = False
         continue_from: Path | None = None
         try:
-            continue_from, finished = check_out(out, overwrite, resume, fp)
+            continue_from, finished = check_out(out, opts.overwrite, opts.resume, fp)
             if finished:
                 summary.sources = verify_complete(out, fp) or []
                 summary.already_complete, summary.resumed_shards = True, len(summary.sources)

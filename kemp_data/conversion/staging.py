@@ -237,7 +237,7 @@ def commit(out: Path, staging: Path, summary: ConversionSummary, config: Vectori
 
 def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: dict[str, Any]) -> dict[str, Any]:
     # Grouped shards list each of their input files as a source; `source` is the index of a shard's first.
-    files = [f for s in summary.sources for f in (s.inputs or [s])]
+    files = summary.source_files()
     first_source, n = [], 0
     for s in summary.sources:
         first_source.append(n)

@@ -131,7 +131,7 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                 span = task.span
                 start = span.start if span is not None else 0
                 scenes = job.reader(path, stats, span) if span is not None else job.reader(path, stats)
-                for scene in scenes:  # type: ignore[arg-type]
+                for scene in scenes:
                     batch, skipped = vectorize_scene(scene, job.config)
                     writer.write(batch)
                     twriter.write_scene(scene)

@@ -15,9 +15,21 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, BinaryIO, TypeVar
+from typing import TYPE_CHECKING, Any, BinaryIO, TypeVar
 
 import google_crc32c
+
+if TYPE_CHECKING:
+    from typing import Protocol
+
+    class _OpenFile(Protocol):
+        """What `_RemoteFile` calls of an fsspec file object."""
+
+        def read(self, n: int = -1, /) -> bytes: ...
+        def readinto(self, b: Any, /) -> int: ...
+        def seek(self, offset: int, whence: int = ..., /) -> int: ...
+        def tell(self) -> int: ...
+        def close(self) -> None: ...
 
 T = TypeVar("T")
 
@@ -50,7 +62,7 @@ def _remote(url: str, call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
 class _RemoteFile:
     """A remote file object whose read and seek failures name the URL (a network lost mid-file)."""
 
-    def __init__(self, url: str, f: BinaryIO) -> None:
+    def __init__(self, url: str, f: _OpenFile) -> None:
         self._url, self._f = url, f
 
     def read(self, n: int = -1) -> bytes:

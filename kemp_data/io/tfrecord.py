@@ -277,8 +277,9 @@ def index_tfrecord(path: str | os.PathLike[str]) -> list[int] | None:
     Payload CRCs are not checked here (the reader checks them).
     """
     offsets: list[int] = []
-    size = input_size(path)
-    with open_input(as_input(path)) as f:
+    src = as_input(path)
+    size = input_size(src)
+    with open_input(src) as f:
         pos = 0
         while pos < size:
             f.seek(pos)

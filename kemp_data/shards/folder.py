@@ -267,7 +267,7 @@ class _Builder:
             raise ShardError(f"{derived_from.get('command', 'the operation')} selected no scenario: nothing to write")
         n = len(self.parts)
         sources: list[dict[str, Any]] = []
-        shards = []
+        shards: list[dict[str, Any]] = []
         for i, part in enumerate(self.parts):
             rel_s = f"{SAMPLES_DIR}/{part_name(i, n, part.samples.suffix)}"
             rel_t = f"{TRACKS_DIR}/{part_name(i, n, part.tracks.suffix)}"

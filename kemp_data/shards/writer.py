@@ -164,7 +164,7 @@ class ShardWriter:
                 compression=ipc_codec(self.compression), use_threads=False))
         elif fmt == "parquet":
             self._writer = pq.ParquetWriter(
-                self._tmp, self.schema, **parquet_compression(self.compression),  # type: ignore[arg-type]
+                self._tmp, self.schema, **parquet_compression(self.compression),
                 use_dictionary=["scenario_id"], write_statistics=["scenario_id", "track_id"],
                 column_encoding=_float_encodings(self.schema), write_page_checksum=True,
             )

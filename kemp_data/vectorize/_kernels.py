@@ -1,4 +1,4 @@
-"""numba kernels of the vectorizer. Plain-numpy references live in tests/vectorize/reference.py."""
+"""numba kernels of the vectorizer. Plain-numpy references live in tests/_support/vectorize_reference.py."""
 
 from __future__ import annotations
 

@@ -125,7 +125,8 @@ def _window_of(start: int, length: int, num_steps: int) -> tuple[np.ndarray, np.
 def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig) -> dict[str, np.ndarray]:
     """The columns of the samples of targets t (K,) (see `vectorize_scene`), written by the numba kernels of
     `_kernels` in their final dtypes. The plain-numpy statement of the same rules (dense `MapSegments`,
-    `segment_distances` for every segment) is tests/vectorize/reference_samples.py; both give the same bytes."""
+    `segment_distances` for every segment) is tests/_support/vectorize_reference_samples.py; both give the same
+    bytes."""
     tr = scene.tracks
     cur = scene.current_index
     k = len(t)

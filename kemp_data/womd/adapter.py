@@ -188,7 +188,8 @@ def scene_from_proto(msg: Any) -> Scene:
     )
     timestamps = (np.array(msg.timestamps_seconds, np.float64) if len(msg.timestamps_seconds)
                   else np.arange(t, dtype=np.float64) * 0.1)
-    ids, kinds, ptypes, speeds, offsets, points = [], [], [], [], [0], []
+    ids, kinds, ptypes, speeds, offsets = [], [], [], [], [0]
+    points: list[tuple[float, float, float]] = []
     entry, exit_, controlled = [], [], []
     for f in msg.map_features:
         member = f.WhichOneof("feature_data")

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from kemp_data.io.fs import input_size
+from kemp_data.io.fs import InputPath, input_size
 from kemp_data.io.stats import ReadStats
 from kemp_data.io.tfrecord import Span, index_tfrecord, split_spans
 from kemp_data.scene import Scene
@@ -24,7 +24,7 @@ class WomdReader:
     decoder: Decoder = "numba"
     skip_corrupt: bool = False
 
-    def __call__(self, path: Path, stats: ReadStats, span: Span | None = None) -> Iterator[Scene]:
+    def __call__(self, path: InputPath, stats: ReadStats, span: Span | None = None) -> Iterator[Scene]:
         for rec in read_womd_file(path, decoder=self.decoder, skip_corrupt=self.skip_corrupt, stats=stats,
                                   span=span):
             yield rec.scene

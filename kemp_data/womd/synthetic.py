@@ -113,7 +113,8 @@ def make_scenario(seed: int, *, num_tracks: int = 80, num_map_points: int = 20_0
         fid += 1
         lane_xy = lanes[k % len(lanes)]
         g.stop_sign.lane.append(lane_ids[k % len(lanes)])
-        _point(g.stop_sign.position, *(lane_xy[-1] + 1.0), 0.0)
+        stop_x, stop_y = lane_xy[-1] + 1.0
+        _point(g.stop_sign.position, stop_x, stop_y, 0.0)
 
     types = rng.choice([1, 1, 1, 1, 2, 2, 3, 4], size=num_tracks)
     for a in range(num_tracks):

@@ -97,8 +97,9 @@ def scene_from_tf_example(payload: bytes) -> Scene:
     difficulty = feat.get("state/difficulty_level", np.zeros(n, np.int64))[ttp].astype(np.int8)
 
     stamps = [feat.get(f"traffic_light_state/{p}/timestamp_micros") for p, _ in _PARTS]
-    if all(s is not None for s in stamps) and sum(len(s) for s in stamps) == steps:
-        timestamps = np.concatenate(stamps).astype(np.float64) / 1e6
+    found = [s for s in stamps if s is not None]
+    if len(found) == len(stamps) and sum(len(s) for s in found) == steps:
+        timestamps = np.concatenate(found).astype(np.float64) / 1e6
     else:
         timestamps = np.arange(steps, dtype=np.float64) * 0.1
 

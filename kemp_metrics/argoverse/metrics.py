@@ -166,6 +166,9 @@ class GroundTruthFutures:
         object.__setattr__(self, "valid", valid)
 
     def check_horizon(self, horizon: int) -> None:
+        if self.valid is None:  # __post_init__ sets it on every built GroundTruthFutures
+            raise GroundTruthError("ground-truth valid is None: the GroundTruthFutures was not built by its "
+                                   "constructor")
         empty = ~self.valid[:, :horizon].any(axis=1)
         if empty.any():
             raise GroundTruthError(f"agent {int(np.flatnonzero(empty)[0])} has no valid ground-truth step in the "

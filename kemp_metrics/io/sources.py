@@ -12,7 +12,7 @@ import importlib
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Literal, Protocol, TypeVar
 
 import numba
 
@@ -25,13 +25,24 @@ __all__ = ["MANIFEST", "default_workers", "expand_sources", "worker_processes"]
 MANIFEST = "manifest.json"
 
 
-def expand_sources(paths: Sequence[str | os.PathLike[str]], *, patterns: Sequence[str], what: str, raw_kind: str,
-                   make: Callable[[Path, str], Any]) -> list[Any]:
+class _Source(Protocol):
+    """What `expand_sources` reads of the sources it builds."""
+
+    @property
+    def path(self) -> Path: ...
+
+
+_Kind = TypeVar("_Kind", bound=str)  # a dataset's raw kind, a Literal
+_SourceT = TypeVar("_SourceT", bound=_Source)
+
+
+def expand_sources(paths: Sequence[str | os.PathLike[str]], *, patterns: Sequence[str], what: str, raw_kind: _Kind,
+                   make: Callable[[Path, _Kind | Literal["shards"]], _SourceT]) -> list[_SourceT]:
     """Expand shard folders, raw folders and raw files into sources, in the given order (each folder's files
     sorted, duplicates dropped); `make(path, kind)` builds the dataset's source, kind "shards" or `raw_kind`."""
     if not paths:
         raise GroundTruthError("no ground-truth path given")
-    sources: list[Any] = []
+    sources: list[_SourceT] = []
     seen: set[Path] = set()
     for item in paths:
         p = Path(item)

@@ -10,13 +10,14 @@ Every predicted agent must be a scored agent of its scenario; every scored agent
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from kemp_metrics.argoverse.config import Dataset, ForecastingConfig
 from kemp_metrics.argoverse.metrics import (
+    DrivablePolygons,
     DrivableRasters,
     ForecastingMetrics,
     GroundTruthFutures,
@@ -27,7 +28,7 @@ from kemp_metrics.argoverse.metrics import (
 )
 from kemp_metrics.errors import MAX_LISTED, GroundTruthError, PredictionError
 from kemp_metrics.errors import listed as _listed
-from kemp_metrics.io.argoverse.ground_truth import Task, iter_argoverse_ground_truth
+from kemp_metrics.io.argoverse.ground_truth import ScoredScenario, Task, iter_argoverse_ground_truth
 from kemp_metrics.io.argoverse.maps import drivable_polygons, read_drivable_rasters
 from kemp_metrics.io.argoverse.predictions import ArgoversePredictions, read_argoverse_predictions
 from kemp_metrics.score.missing import MissingReport
@@ -99,6 +100,42 @@ def score_argoverse(
         ``missing``); otherwise that is an error.
     progress: called with the number of ground-truth scenarios seen so far.
     """
+    config, dac = _checked_options(dataset, task, config, map_dir, dac)
+    preds = predictions if isinstance(predictions, ArgoversePredictions) else \
+        read_argoverse_predictions(predictions, dataset)
+    if preds.dataset != dataset:
+        raise PredictionError(f"{preds.source}: {preds.dataset} predictions, scoring {dataset}")
+    if isinstance(ground_truth_paths, str | os.PathLike):
+        ground_truth_paths = [ground_truth_paths]
+    gt_items = iter_argoverse_ground_truth(ground_truth_paths, dataset, task=task,
+                                           scenario_ids=preds.scenario_ids, with_map=bool(dac and dataset == "av2"))
+    matched = _match(preds, gt_items, task, config.num_future_steps, progress)
+    if matched.missing and not allow_missing:
+        raise PredictionError(f"{preds.source}: no prediction for {matched.missing.describe()} of the ground truth "
+                              f"(allow_missing scores what is there)")
+    if not matched.row_gt:
+        raise PredictionError(f"{preds.source}: no predicted agent is in the ground truth; nothing to score")
+    rows = np.array(sorted(matched.row_gt), np.int64)
+    gt = GroundTruthFutures(np.stack([matched.row_gt[r][0] for r in rows]),
+                            np.stack([matched.row_gt[r][1] for r in rows]))
+    scen = preds.agent_scenario[rows]
+    metrics: ForecastingMetrics | MultiWorldMetrics
+    if task == "single":
+        drivable = _drivable(matched, rows, scen, map_dir) if dac else None
+        metrics = compute_forecasting_metrics(preds.forecasts(rows), gt, config, drivable=drivable)
+    else:
+        metrics = compute_multi_world_metrics(_worlds(preds, rows, scen), gt, config)
+    return ArgoverseScoreResult(
+        dataset=dataset, task=task, metrics=metrics,
+        scenario_id=tuple(preds.scenario_ids[s] for s in scen), track_id=tuple(preds.track_ids[r] for r in rows),
+        missing=matched.missing, num_ground_truth_scenarios=matched.num_ground_truth,
+        predictions_source=preds.source,
+    )
+
+
+def _checked_options(dataset: Dataset, task: Task, config: ForecastingConfig | None,
+                     map_dir: str | os.PathLike[str] | None, dac: bool | None) -> tuple[ForecastingConfig, bool]:
+    """The config (the dataset's leaderboard values by default) and whether the DAC is computed."""
     if dataset not in ("av1", "av2"):
         raise PredictionError(f"dataset must be 'av1' or 'av2', not {dataset!r}")
     config = config or ForecastingConfig.for_dataset(dataset)
@@ -112,34 +149,46 @@ def score_argoverse(
         raise GroundTruthError("map_dir is for AV1; the AV2 DAC reads each scenario's map JSON (dac=True)")
     if dac and task == "multi":
         raise GroundTruthError("the DAC is defined for the single-agent task only")
-    preds = predictions if isinstance(predictions, ArgoversePredictions) else \
-        read_argoverse_predictions(predictions, dataset)
-    if preds.dataset != dataset:
-        raise PredictionError(f"{preds.source}: {preds.dataset} predictions, scoring {dataset}")
-    horizon_steps = config.num_future_steps
-    index_of = {sid: i for i, sid in enumerate(preds.scenario_ids)}
+    return config, dac
 
+
+@dataclass
+class _Matched:
+    """The predicted agents matched to the ground truth, scenario by scenario.
+
+    row_gt: predicted agent row -> its (F, 2) future and (F,) validity; row_city: its city (raw AV1 / AV2);
+    scenario_map: predicted scenario -> its map (raw AV2 with the map) or None; missing: what the ground truth
+    requires and nothing predicts.
+    """
+
+    row_gt: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    row_city: dict[int, str] = field(default_factory=dict)
+    scenario_map: dict[int, object] = field(default_factory=dict)
+    missing: MissingReport = field(default_factory=MissingReport)
+    num_ground_truth: int = 0
+
+
+def _match(preds: ArgoversePredictions, gt_items: Iterator[ScoredScenario], task: Task, horizon_steps: int,
+           progress: Callable[[int], None] | None) -> _Matched:
+    """Stream the ground truth once; raise on a scenario seen twice, a predicted agent that is not scored, or a
+    predicted scenario the ground truth lacks."""
+    index_of = {sid: i for i, sid in enumerate(preds.scenario_ids)}
+    out = _Matched()
     gt_seen: dict[str, str] = {}
     found = np.zeros(len(preds.scenario_ids), np.bool_)
-    row_gt: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    row_city: dict[int, str] = {}
-    scenario_map: dict[int, object] = {}
     unknown: list[str] = []
     num_unknown = 0
-    missing_agents: list[tuple[str, str]] = []
+    missing_agents: list[tuple[str, int | str]] = []
     missing_scenarios: list[str] = []
-    n_seen = 0
-    gt_items = iter_argoverse_ground_truth(ground_truth_paths, dataset, task=task,
-                                           scenario_ids=preds.scenario_ids, with_map=bool(dac and dataset == "av2"))
     for item in gt_items:
         sid = item.scenario_id
         if sid in gt_seen:
             raise GroundTruthError(f"{item.source}: scenario {sid!r} appears twice in the ground truth (also in "
                                    f"{gt_seen[sid]})")
         gt_seen[sid] = item.source
-        n_seen += 1
+        out.num_ground_truth += 1
         if progress is not None:
-            progress(n_seen)
+            progress(out.num_ground_truth)
         s = index_of.get(sid)
         if s is None:
             missing_scenarios.append(sid)
@@ -148,6 +197,7 @@ def score_argoverse(
         scored = item.scored_names
         rows = preds.agents_of(s)
         predicted = {preds.track_ids[r]: r for r in range(rows.start, rows.stop)}
+        assert item.tracks is not None  # a wanted scenario comes with its tracks
         names = item.tracks.track_name
         for tid in predicted:
             if tid not in scored:
@@ -160,9 +210,9 @@ def score_argoverse(
         for j, t in enumerate(scored):
             r = predicted.get(t)
             if r is not None:
-                row_gt[r] = (xy[j], valid[j])
-                row_city[r] = item.city
-        scenario_map[s] = item.map
+                out.row_gt[r] = (xy[j], valid[j])
+                out.row_city[r] = item.city
+        out.scenario_map[s] = item.map
     if num_unknown:
         what = ("the single-agent metrics score only the AV1 AGENT / the AV2 focal track" if task == "single"
                 else "the multi-world metrics score the focal and SCORED_TRACK tracks")
@@ -172,36 +222,27 @@ def score_argoverse(
         extra = [preds.scenario_ids[i] for i in np.flatnonzero(~found)]
         raise PredictionError(f"{preds.source}: {len(extra)} predicted scenario(s) not in the ground truth: "
                               f"{_listed([repr(s) for s in extra])}")
-    missing = ArgoverseMissing(tuple(missing_scenarios), tuple(missing_agents))
-    if missing and not allow_missing:
-        raise PredictionError(f"{preds.source}: no prediction for {missing.describe()} of the ground truth "
-                              f"(allow_missing scores what is there)")
-    if not row_gt:
-        raise PredictionError(f"{preds.source}: no predicted agent is in the ground truth; nothing to score")
-    rows = np.array(sorted(row_gt), np.int64)
-    gt = GroundTruthFutures(np.stack([row_gt[r][0] for r in rows]), np.stack([row_gt[r][1] for r in rows]))
-    scen = preds.agent_scenario[rows]
-    if task == "single":
-        drivable = None
-        if dac and dataset == "av1":
-            drivable = _rasters(map_dir, [row_city[r] for r in rows])
-        elif dac:
-            order = sorted(scenario_map)
-            if any(scenario_map[s] is None for s in order):
-                raise GroundTruthError("the AV2 DAC needs each scenario's map: give raw scenario folders as "
-                                       "ground truth (shard folders do not hold the drivable areas)")
-            drivable = drivable_polygons([scenario_map[s] for s in order], np.searchsorted(np.array(order), scen))
-        metrics: ForecastingMetrics | MultiWorldMetrics = compute_forecasting_metrics(
-            preds.forecasts(rows), gt, config, drivable=drivable)
-    else:
-        starts = np.flatnonzero(np.r_[True, scen[1:] != scen[:-1]])
-        first = rows[starts]
-        worlds = WorldForecasts(
-            preds.trajectories[rows], np.r_[starts, len(rows)].astype(np.int64),
-            None if preds.probabilities is None else preds.probabilities[first], preds.num_modes[first])
-        metrics = compute_multi_world_metrics(worlds, gt, config)
-    return ArgoverseScoreResult(
-        dataset=dataset, task=task, metrics=metrics,
-        scenario_id=tuple(preds.scenario_ids[s] for s in scen), track_id=tuple(preds.track_ids[r] for r in rows),
-        missing=missing, num_ground_truth_scenarios=n_seen, predictions_source=preds.source,
-    )
+    out.missing = ArgoverseMissing(tuple(missing_scenarios), tuple(missing_agents))
+    return out
+
+
+def _drivable(matched: _Matched, rows: np.ndarray, scen: np.ndarray,
+              map_dir: str | os.PathLike[str] | None) -> DrivableRasters | DrivablePolygons:
+    """The drivable areas of the scored agents: AV1's city rasters (map_dir), or AV2's scenario polygons."""
+    if map_dir is not None:
+        return _rasters(map_dir, [matched.row_city[r] for r in rows])
+    order = sorted(matched.scenario_map)
+    maps = [matched.scenario_map[s] for s in order]
+    if any(m is None for m in maps):
+        raise GroundTruthError("the AV2 DAC needs each scenario's map: give raw scenario folders as "
+                               "ground truth (shard folders do not hold the drivable areas)")
+    return drivable_polygons(maps, np.searchsorted(np.array(order), scen))  # type: ignore[arg-type]
+
+
+def _worlds(preds: ArgoversePredictions, rows: np.ndarray, scen: np.ndarray) -> WorldForecasts:
+    """The multi-world forecasts: each scenario's scored actors share its K worlds and their probabilities."""
+    starts = np.flatnonzero(np.r_[True, scen[1:] != scen[:-1]])
+    first = rows[starts]
+    return WorldForecasts(
+        preds.trajectories[rows], np.r_[starts, len(rows)].astype(np.int64),
+        None if preds.probabilities is None else preds.probabilities[first], preds.num_modes[first])

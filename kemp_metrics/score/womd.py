@@ -15,12 +15,13 @@ import contextlib
 import json
 import os
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Container, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from kemp_data.io.pool import WorkerProcesses
+from kemp_data.shards.tracks import ScenarioTracks
 from kemp_metrics.errors import MAX_LISTED, GroundTruthError, PredictionError, listed
 from kemp_metrics.io.sources import default_workers
 from kemp_metrics.io.womd.ground_truth import map_ground_truth, raw_files, resolve_ground_truth, womd_workers
@@ -235,6 +236,7 @@ def _run(
             folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="kemp-score-"))
             pool = stack.enter_context(womd_workers(min(n_workers, n_raw)))  # closed before the folder goes
         preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
+        wanted: Collection[str] | Container[str]
         if pool is None:
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios), preds.scenario_ids
         else:
@@ -371,7 +373,7 @@ class ScenarioMatch:
     """
 
     scenario_index: int
-    tracks: object  # kemp_data.shards.tracks.ScenarioTracks
+    tracks: ScenarioTracks
     units: slice
     track_index: np.ndarray
     missing: tuple[int, ...]

@@ -107,10 +107,10 @@ def intersection_area(a: np.ndarray, b: np.ndarray) -> float:
                 pts.append(p + t * r)
     if len(pts) < 3:
         return 0.0
-    pts = np.array(pts)
-    center = pts.mean(axis=0)
-    order = np.argsort(np.arctan2(pts[:, 1] - center[1], pts[:, 0] - center[0]))
-    return max(polygon_area(pts[order]), 0.0)
+    poly = np.array(pts)
+    center = poly.mean(axis=0)
+    order = np.argsort(np.arctan2(poly[:, 1] - center[1], poly[:, 0] - center[0]))
+    return max(polygon_area(poly[order]), 0.0)
 
 
 def prediction_heading(traj: np.ndarray, s: int, circular: bool = True) -> float:
@@ -229,14 +229,16 @@ def evaluate_units(gt, preds, cfg: MotionMetricsConfig) -> dict:
             lon_thr = float(_F32(sc.longitudinal_miss_threshold_m))
             ades, fdes, matches = {}, {}, {}
             for k in first_k:
-                agent_ade, agent_fde, agent_hit = [], [], []
+                agent_ade: list[float | None] = []
+                agent_fde: list[float | None] = []
+                agent_hit: list[bool | None] = []
                 for a, r in enumerate(rows):
                     errs = [
                         displacement(preds.trajectories[i, k, a, p], states[r, cfg.track_index(p)])[0]
                         for p in range(m + 1)
                         if valid[r, cfg.track_index(p)]
                     ]
-                    agent_ade.append(np.mean(errs) if errs else None)  # §3.1 invalid steps skipped
+                    agent_ade.append(float(np.mean(errs)) if errs else None)  # §3.1 invalid steps skipped
                     if valid[r, tm]:
                         l2, lon, lat = displacement(preds.trajectories[i, k, a, m], states[r, tm])
                         agent_fde.append(l2)
@@ -247,10 +249,12 @@ def evaluate_units(gt, preds, cfg: MotionMetricsConfig) -> dict:
                         agent_fde.append(None)
                         agent_hit.append(None)
                 # §3.3 a joint value is undefined if any agent's is.
-                if all(v is not None for v in agent_ade):
-                    ades[k] = sum(agent_ade) / n
-                if all(v is not None for v in agent_fde):
-                    fdes[k] = sum(agent_fde) / n
+                defined_ade = [v for v in agent_ade if v is not None]
+                defined_fde = [v for v in agent_fde if v is not None]
+                if len(defined_ade) == len(agent_ade):
+                    ades[k] = sum(defined_ade) / n
+                if len(defined_fde) == len(agent_fde):
+                    fdes[k] = sum(defined_fde) / n
                     matches[k] = all(agent_hit)
             if ades:
                 kbest = min(ades, key=lambda kk: (ades[kk], kk))

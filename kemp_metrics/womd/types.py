@@ -192,8 +192,8 @@ class Predictions:
                 raise err(f"unit {bad}: trajectories contain NaN/inf")
             ok = np.isfinite(scores) & (scores >= 0)
             if not ok[used].all():
-                bad = tuple(int(x) for x in np.argwhere(used & ~ok)[0])
-                raise err(f"unit {bad[0]} mode {bad[1]}: score {float(scores[bad])} must be finite and >= 0")
+                unit, mode = (int(x) for x in np.argwhere(used & ~ok)[0])
+                raise err(f"unit {unit} mode {mode}: score {float(scores[unit, mode])} must be finite and >= 0")
             if n > 1:
                 srt = np.sort(track_index, axis=1)
                 if (np.diff(srt, axis=1) == 0).any():
@@ -360,7 +360,7 @@ class MotionMetricsResult:
             "overlap_rate": "overlap_rate",
             "mean_average_precision": "map",
         }
-        out = {k: [] for k in keys}
+        out: dict[str, list[float]] = {k: [] for k in keys}
         for t in BREAKDOWN_TYPES:
             for m in self.config.measurement_steps:
                 b = self.breakdown(OBJECT_TYPE_NAMES[t], m)

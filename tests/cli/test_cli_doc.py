@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+from _support.paths import REPO_ROOT
+
+ROOT = REPO_ROOT
 
 
 def test_cli_reference_is_current() -> None:

@@ -11,9 +11,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from strict import fill, require_module, small_disk
 
-FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "womd"
+from _support.paths import REPO_ROOT
+from _support.strict import fill, require_module, small_disk
+
+pytestmark = pytest.mark.slow  # real tmpfs disks, training runs: the fast tier (-m "not slow") leaves it out
+
+FIXTURES = REPO_ROOT / "fixtures" / "womd"
 BIN = Path(sys.executable).parent
 FULL = "cannot write it: no space left on the output device; nothing was written"
 EXPORT = ["--account-name", "me@lab.org", "--method-name", "m", "--author", "A", "--affiliation", "L",

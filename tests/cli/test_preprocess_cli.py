@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner, Result
-from strict import skip_or_fail
 
 from kemp_cli.preprocess import main
 from kemp_data.io.tfrecord import encode_record, read_tfrecord, write_tfrecord
 from kemp_data.shards.reader import read_all, read_manifest
+
+from _support.strict import skip_or_fail
 
 SUMMARY = re.compile(
     r"wrote (\d+) shard\(s\) to (.+)\n  scenarios (\d+), samples (\d+), bytes read ([\d,]+), "
@@ -328,11 +329,11 @@ def test_zero_size_options_are_refused(option: str, fmt: str, tmp_path: Path, wo
     r = subprocess.run([str(bin_dir / "kemp-preprocess"), "womd", str(womd_fixture_files[0]), "--out", str(out),
                         "--format", fmt, option, "0", "-q"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and f"Invalid value for '{option}'" in r.stderr and not out.exists(), r.stderr
-    from kemp_data.conversion import ConversionError, convert_womd
+    from kemp_data.conversion import ConversionError, ConversionOptions, convert_womd
     from kemp_data.vectorize.config import VectorizeConfig
 
     name = option[2:].replace("-", "_")
     config = VectorizeConfig.for_dataset("womd", **{name: 0})
     with pytest.raises(ConversionError, match=f"{option} must be >= 1, not 0"):
-        convert_womd([womd_fixture_files[0]], out, config, fmt=fmt)
+        convert_womd([womd_fixture_files[0]], out, config, ConversionOptions(fmt=fmt))
     assert not out.exists()

@@ -1,6 +1,6 @@
 """Fixtures of the model tests: the bundled WOMD fixtures as a shard folder, tiny configs, a batch.
 
-torch is imported lazily: every test module starts with ``require_module("torch")`` (tests/strict.py), so
+torch is imported lazily: every test module starts with ``require_module("torch")`` (tests/_support/strict.py), so
 without the optional `model` extra these tests are skipped with that reason, and fail in CI.
 """
 
@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from _support.paths import REPO_ROOT
+
+REPO = REPO_ROOT
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -7,16 +7,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from model_cases import TORCH_MISSING  # no torch needed
-from strict import require_module
+
+from _support.model_cases import TORCH_MISSING  # no torch needed
+from _support.strict import require_module
 
 torch = require_module("torch", TORCH_MISSING)
 
-from model_cases import argoverse_shards  # noqa: E402
-
-from kemp_data.conversion import convert_womd  # noqa: E402
+from kemp_data.conversion import ConversionOptions, convert_womd  # noqa: E402
 from kemp_data.shards.reader import read_all  # noqa: E402
 from kemp_model.data import ShardDataset, make_loader, read_shard_info  # noqa: E402
+
+from _support.model_cases import argoverse_shards  # noqa: E402
 
 FORK_WARNING = "ignore:This process .* is multi-threaded:DeprecationWarning"  # Python >= 3.12 on fork with threads
 
@@ -109,14 +110,14 @@ def test_neighbours_and_map_are_cut_to_the_nearest(womd_shards: Path) -> None:
 
 
 def test_npz_shards(tmp_path: Path, womd_fixture_files: list[Path], all_keys: list) -> None:
-    convert_womd(womd_fixture_files, tmp_path / "npz", fmt="npz")
+    convert_womd(womd_fixture_files, tmp_path / "npz", options=ConversionOptions(fmt="npz"))
     assert keys(epoch(ShardDataset([tmp_path / "npz"], 5, meta=True))) == all_keys
 
 
 @pytest.mark.parametrize("shuffle", [False, True])
 def test_arrow_shards_give_the_parquet_batches(tmp_path: Path, womd_fixture_files: list[Path], womd_shards: Path,
                                                shuffle: bool) -> None:
-    convert_womd(womd_fixture_files, tmp_path / "arrow", fmt="arrow")
+    convert_womd(womd_fixture_files, tmp_path / "arrow", options=ConversionOptions(fmt="arrow"))
     kwargs = {"meta": True, "shuffle": shuffle, "seed": 3, "buffer_size": 4}
     got = epoch(ShardDataset([tmp_path / "arrow"], 5, **kwargs), 1)
     want = epoch(ShardDataset([womd_shards], 5, **kwargs), 1)

@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from model_cases import TORCH_MISSING  # no torch needed
-from strict import require_module
+
+from _support.model_cases import TORCH_MISSING  # no torch needed
+from _support.strict import require_module
 
 torch = require_module("torch", TORCH_MISSING)
 
 import pyarrow.parquet as pq  # noqa: E402
 from click.testing import CliRunner, Result  # noqa: E402
-from model_cases import argoverse_shards, train_tiny  # noqa: E402
 
 import kemp_metrics.io.argoverse.predictions as argoverse  # noqa: E402
 import kemp_metrics.io.womd.predictions as predictions_reader  # noqa: E402
@@ -27,6 +27,10 @@ from kemp_data.vectorize.sample import to_world_frame  # noqa: E402
 from kemp_model.checkpoint import load_model  # noqa: E402
 from kemp_model.predict import WOMD_2HZ, predict, predict_constant_velocity  # noqa: E402
 from kemp_model.train import evaluate  # noqa: E402
+
+from _support.model_cases import argoverse_shards, train_tiny  # noqa: E402
+
+pytestmark = pytest.mark.slow  # training and scoring models: the fast tier (-m "not slow") leaves it out
 
 
 @pytest.fixture(scope="module")

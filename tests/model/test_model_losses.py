@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
-from model_cases import TORCH_MISSING  # no torch needed
-from strict import require_module
+
+from _support.model_cases import TORCH_MISSING  # no torch needed
+from _support.strict import require_module
 
 torch = require_module("torch", TORCH_MISSING)
 

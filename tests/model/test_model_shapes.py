@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import pytest
-from model_cases import TORCH_MISSING  # no torch needed
-from strict import require_module
+
+from _support.model_cases import TORCH_MISSING  # no torch needed
+from _support.strict import require_module
 
 torch = require_module("torch", TORCH_MISSING)
 
-from model_cases import random_batch, tiny_model_config  # noqa: E402
-
 from kemp_model.losses import kemp_loss  # noqa: E402
 from kemp_model.model import KempModel  # noqa: E402
+
+from _support.model_cases import random_batch, tiny_model_config  # noqa: E402
 
 T = 80
 CASES = [(v, k) for v in ("KEMP-I-LSTM", "KEMP-I-MLP", "KEMP-S") for k in (0, 1, 4, T)] + [("LSTM", 0), ("MLP", 0)]

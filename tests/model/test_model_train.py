@@ -6,12 +6,11 @@ import json
 from pathlib import Path
 
 import pytest
-from model_cases import TORCH_MISSING  # no torch needed
-from strict import require_module
+
+from _support.model_cases import TORCH_MISSING  # no torch needed
+from _support.strict import require_module
 
 torch = require_module("torch", TORCH_MISSING)
-
-from model_cases import argoverse_shards, tiny_model_config, train_tiny  # noqa: E402
 
 from kemp_model.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint  # noqa: E402
 from kemp_model.config import TrainConfig  # noqa: E402
@@ -19,6 +18,10 @@ from kemp_model.data import ShardDataset  # noqa: E402
 from kemp_model.model import KempModel  # noqa: E402
 from kemp_model.predict import predict  # noqa: E402
 from kemp_model.train import train  # noqa: E402
+
+from _support.model_cases import argoverse_shards, tiny_model_config, train_tiny  # noqa: E402
+
+pytestmark = pytest.mark.slow  # training runs: the fast tier (-m "not slow") leaves it out
 
 
 def weights(run: Path) -> dict[str, torch.Tensor]:

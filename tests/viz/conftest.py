@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from _support.paths import REPO_ROOT
+
+REPO = REPO_ROOT
 
 
 @pytest.fixture(scope="session")

@@ -8,17 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from strict import require_module
+
+from _support.paths import REPO_ROOT
+from _support.strict import require_module
 
 require_module("matplotlib")
-
-from viz_helpers import fake_predictions, fraction_with_color, read_png  # noqa: E402
 
 from kemp_cli.viz import main as viz  # noqa: E402
 from kemp_viz import style  # noqa: E402
 from kemp_viz.load import load_scene_views  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
+from _support.viz_helpers import fake_predictions, fraction_with_color, read_png  # noqa: E402
+
+REPO = REPO_ROOT
 FIXTURES = REPO / "fixtures" / "womd"
 
 
@@ -94,6 +96,7 @@ def test_errors_are_one_line(tmp_path: Path, case: str) -> None:
         assert part in stderr, stderr
 
 
+@pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path) -> None:
     """kemp-demo with 120 training steps: every output exists, the tables parse and the KEMP predictions'
     pictures show blue trajectories, yellow keyframes and the magenta ground truth; a second run gives the same

@@ -9,19 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from strict import require_module
+
+from _support.paths import REPO_ROOT
+from _support.strict import require_module
 
 require_module("matplotlib")
-
-from viz_helpers import (  # noqa: E402
-    blue_strength,
-    fake_predictions,
-    fraction_with_color,
-    has_color,
-    inside,
-    read_png,
-    to_pixels,
-)
 
 from kemp_data.scene import ObjectType  # noqa: E402
 from kemp_viz import VizError, style  # noqa: E402
@@ -37,7 +29,17 @@ from kemp_viz.render import (  # noqa: E402
 )
 from kemp_viz.scene_view import SceneView  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
+from _support.viz_helpers import (  # noqa: E402
+    blue_strength,
+    fake_predictions,
+    fraction_with_color,
+    has_color,
+    inside,
+    read_png,
+    to_pixels,
+)
+
+REPO = REPO_ROOT
 FIXTURES = REPO / "fixtures" / "womd"
 FAST = RenderOptions(size_in=4.0, dpi=100, title=False)  # 400 x 400 px
 

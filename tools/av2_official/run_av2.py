@@ -10,7 +10,7 @@ its result or {"error": message}. Kinds:
   compute_brier_fde (normalize False and True); for ``C/worlds`` (M, K, N, 2), ``C/world_gt`` (M, N, 2),
   ``C/world_probs`` (K,): compute_world_ade / _fde / _misses / _brier_fde and compute_world_collisions.
 - "serialize": {"inputs": NPZ, "root": DIR}: write scenarios with av2's serialize_argoverse_scenario_parquet
-  into DIR/<id>/scenario_<id>.parquet (NPZ layout: see kemp tests/argoverse_metrics/argoverse_cases.py).
+  into DIR/<id>/scenario_<id>.parquet (NPZ layout: see kemp tests/_support/argoverse_cases.py).
 - "read_submission": {"path": PARQUET, "out": NPZ}: ChallengeSubmission.from_parquet, dumped as
   ``<scenario>/probabilities`` and ``<scenario>/<track>`` (K, 60, 2) arrays.
 - "write_submission": {"inputs": NPZ, "path": PARQUET}: the inverse (ChallengeSubmission(...).to_parquet).

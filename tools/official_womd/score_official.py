@@ -13,7 +13,7 @@ op's dense tensors (one batch row per scenario, every track, padded to the large
 call, so mAP pools all samples). The challenge config is the tutorial's `_default_metrics_config`.
 
 OUT.json: the op's five vectors, the breakdown names, phase timings (s) and this process's peak RSS (MB).
-Used by bench/bench_womd_score.py and tests/score/test_parity_score.py.
+Used by bench/bench_womd_score.py and tests/metrics/score/test_parity_score.py.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ import os
 from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from kemp_data.shards.tracks import ScenarioTracks, iter_scenario_tracks
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.errors import GroundTruthError
 from kemp_metrics.io.sources import expand_sources
+
+if TYPE_CHECKING:
+    from kemp_data.scene import MapFeatures
 
 __all__ = ["GroundTruthSource", "ScoredScenario", "Task", "iter_argoverse_ground_truth",
            "resolve_argoverse_ground_truth"]
@@ -74,18 +77,25 @@ class ScoredScenario:
 
     scenario_id: str
     source: str
-    tracks: object | None  # kemp_data.shards.tracks.ScenarioTracks
+    tracks: ScenarioTracks | None
     scored: np.ndarray
     city: str = ""
-    map: object | None = None  # kemp_data.scene.MapFeatures
+    map: MapFeatures | None = None
+
+    def _requested_tracks(self) -> ScenarioTracks:
+        if self.tracks is None:
+            raise GroundTruthError(f"{self.source}: scenario {self.scenario_id} was not requested: its tracks "
+                                   f"were not read")
+        return self.tracks
 
     @property
     def scored_names(self) -> tuple[str, ...]:
-        return tuple(self.tracks.track_name[i] for i in self.scored)
+        tracks = self._requested_tracks()
+        return tuple(tracks.track_name[i] for i in self.scored)
 
     def future(self, rows: np.ndarray, num_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """(N, F, 2) float64 world-frame future x, y of the given track rows and their (N, F) validity."""
-        tr = self.tracks
+        tr = self._requested_tracks()
         start = tr.current_index + 1
         if tr.states.shape[1] < start + num_steps:
             raise GroundTruthError(f"{self.source}: scenario {self.scenario_id} has {tr.states.shape[1]} steps, no "
@@ -127,6 +137,8 @@ def _scored(tracks, task: Task, source: str) -> np.ndarray:
 def _iter_raw(src: GroundTruthSource, dataset: Dataset, task: Task, wanted: Collection[str] | None,
               with_map: bool) -> Iterator[ScoredScenario]:
     name_id = src.scenario_id_from_name()
+    if name_id is None:  # only a raw file's source comes here, and its name implies an id
+        raise GroundTruthError(f"{src.path}: a {src.kind} source, not a raw {dataset} file")
     if wanted is not None and name_id not in wanted:
         yield ScoredScenario(name_id, str(src.path), None, np.zeros(0, np.int64))
         return

@@ -198,10 +198,12 @@ def _group(source: str, dataset: Dataset, scenario: np.ndarray, track: np.ndarra
 def _check_av2_probabilities(preds: ArgoversePredictions, row_of: np.ndarray) -> None:
     """av2's rules: each probability in [0, 1] (compute_brier_*), and np.isclose(sum, 1) (ChallengeSubmission)."""
     p, n = preds.probabilities, preds.num_modes
+    if p is None:
+        raise PredictionError(f"{preds.source}: no probabilities to check")
     used = np.arange(p.shape[1])[None, :] < n[:, None]
     high = (p > 1.0) & used
     if high.any():
-        raise PredictionError(f"{preds.source}: probability > 1 in {listed_rows(row_of[high])}; av2 requires "
+        raise PredictionError(f"{preds.source}: probability > 1 in {listed_rows(row_of[high].tolist())}; av2 requires "
                               f"probabilities in [0, 1]")
     sums = np.where(used, p, 0.0).sum(axis=1)
     bad = np.flatnonzero(~np.isclose(1.0, sums))
@@ -249,11 +251,11 @@ def _strings(path: Path, table, name: str) -> np.ndarray:
         raise PredictionError(f"{path}: column {name} is {col.type}, expected a string{hint}")
     if col.null_count:
         bad = np.flatnonzero(col.is_null().to_numpy())
-        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad.tolist())}")
     col = col.cast(pa.string()) if pa.types.is_dictionary(col.type) else col
     empty = np.flatnonzero(pc.equal(col, "").to_numpy(zero_copy_only=False))
     if empty.size:
-        raise PredictionError(f"{path}: empty {name} in {listed_rows(empty)}")
+        raise PredictionError(f"{path}: empty {name} in {listed_rows(empty.tolist())}")
     return np.asarray(col.to_numpy(zero_copy_only=False), dtype=object)
 
 
@@ -266,7 +268,7 @@ def _numbers(path: Path, table, name: str, integer: bool = False) -> np.ndarray:
         raise PredictionError(f"{path}: column {name} is {col.type}, expected {want}")
     if col.null_count:
         bad = np.flatnonzero(col.is_null().to_numpy())
-        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad.tolist())}")
     return col.to_numpy().astype(np.int64 if integer else np.float64)
 
 
@@ -282,7 +284,7 @@ def _points(path: Path, table, xname: str, yname: str, num_points: int, dataset:
             raise PredictionError(f"{path}: column {name} is {t}, expected a list of floats")
         if col.null_count:
             bad = np.flatnonzero(col.is_null().to_numpy())
-            raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
+            raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad.tolist())}")
         n = pc.list_value_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
         flat = pc.list_flatten(col)
         if flat.null_count:
@@ -293,25 +295,25 @@ def _points(path: Path, table, xname: str, yname: str, num_points: int, dataset:
         out.append(flat.to_numpy(zero_copy_only=False).astype(np.float64))
     differ = np.flatnonzero(lengths[0] != lengths[1])
     if differ.size:
-        raise PredictionError(f"{path}: {xname} and {yname} have different lengths in {listed_rows(differ)}")
+        raise PredictionError(f"{path}: {xname} and {yname} have different lengths in {listed_rows(differ.tolist())}")
     bad = np.flatnonzero(lengths[0] != num_points)
     if bad.size:
-        raise PredictionError(f"{path}: wrong trajectory length {lengths[0][bad[0]]} in {listed_rows(bad)}; {dataset} "
-                              f"trajectories have {num_points} points (the future steps, world frame)")
+        raise PredictionError(f"{path}: wrong trajectory length {lengths[0][bad[0]]} in {listed_rows(bad.tolist())}; "
+                              f"{dataset} trajectories have {num_points} points (the future steps, world frame)")
     xy = np.stack([out[0].reshape(-1, num_points), out[1].reshape(-1, num_points)], axis=-1)
     bad = np.flatnonzero(~np.isfinite(xy).all(axis=(1, 2)))
     if bad.size:
-        raise PredictionError(f"{path}: {xname}/{yname} contain NaN or inf in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: {xname}/{yname} contain NaN or inf in {listed_rows(bad.tolist())}")
     return xy
 
 
 def _check_scores(path: Path, name: str, score: np.ndarray) -> None:
     bad = np.flatnonzero(~np.isfinite(score))
     if bad.size:
-        raise PredictionError(f"{path}: {name} is NaN or inf in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: {name} is NaN or inf in {listed_rows(bad.tolist())}")
     bad = np.flatnonzero(score < 0)
     if bad.size:
-        raise PredictionError(f"{path}: negative {name} ({float(score[bad[0]])!r}) in {listed_rows(bad)}; "
+        raise PredictionError(f"{path}: negative {name} ({float(score[bad[0]])!r}) in {listed_rows(bad.tolist())}; "
                               f"probabilities must be >= 0")
 
 
@@ -455,15 +457,15 @@ def write_av1_h5(path: str | os.PathLike[str], preds: ArgoversePredictions, *, p
         bad = next(s for s in preds.scenario_ids if not s.lstrip("-").isdigit())
         raise PredictionError(f"{preds.source}: scenario_id {bad!r} is not an AV1 sequence id (an integer, the CSV "
                               f"file stem)") from None
-    with_p = probabilities and preds.probabilities is not None
+    written_p = preds.probabilities if probabilities else None  # None: no prob column
     blocks = []
     for s in np.argsort(seq_ids, kind="stable"):
         a = preds.agents_of(int(s)).start
         n = int(preds.num_modes[a])
         xy = preds.trajectories[a, :n].reshape(-1, 2).astype(np.float32).astype(np.float64)
         cols = [np.full(len(xy), float(seq_ids[s])), xy[:, 0], xy[:, 1]]
-        if with_p:
-            cols.append(np.repeat(preds.probabilities[a, :n], AV1_FUTURE_STEPS))
+        if written_p is not None:
+            cols.append(np.repeat(written_p[a, :n], AV1_FUTURE_STEPS))
         blocks.append(np.stack(cols, axis=1))
     data = np.concatenate(blocks)
 
@@ -495,8 +497,8 @@ def predictions_from_arrays(dataset: Dataset, scenario_ids: Sequence[str], track
     agent = np.repeat(np.arange(u), n)
     start = np.r_[0, np.cumsum(n)[:-1]]
     slot = np.arange(len(agent)) - start[agent]
-    sid = np.asarray([str(scenario_ids[a]) for a in agent], dtype=object)
-    tid = np.asarray([str(track_ids[a]) for a in agent], dtype=object)
+    sid = np.asarray([str(scenario_ids[a]) for a in agent.tolist()], dtype=np.object_)
+    tid = np.asarray([str(track_ids[a]) for a in agent.tolist()], dtype=np.object_)
     probs = None if probabilities is None else np.asarray(probabilities, np.float64)[agent, slot]
     if probs is not None:
         _check_scores(Path(source), "probability", probs)

@@ -43,6 +43,7 @@ __all__ = [
 ]
 
 RAW_PATTERNS = PATTERNS  # raw input files taken from a folder: the same as kemp-preprocess
+RAW_KIND: Literal["womd-tfrecord"] = "womd-tfrecord"  # GroundTruthSource.kind of a raw file
 # What every worker task needs, imported when the worker starts.
 WORKER_PRELOAD = ("kemp_data.shards.tracks", "kemp_data.womd", "kemp_metrics.womd.metrics")
 
@@ -61,13 +62,13 @@ class GroundTruthItem:
 
     scenario_id: str
     source: str  # the file or shard folder it came from (for messages)
-    tracks: object | None  # kemp_data.shards.tracks.ScenarioTracks
+    tracks: ScenarioTracks | None
 
 
 def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[GroundTruthSource]:
     """Expand the given paths (shard folders, raw folders, raw files) into sources, in the given order."""
     return expand_sources(paths, patterns=RAW_PATTERNS, what=f"WOMD TFRecord files ({', '.join(RAW_PATTERNS)})",
-                          raw_kind="womd-tfrecord", make=GroundTruthSource)
+                          raw_kind=RAW_KIND, make=GroundTruthSource)
 
 
 def raw_files(sources: Sequence[GroundTruthSource]) -> list[Path]:

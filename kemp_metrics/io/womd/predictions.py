@@ -88,7 +88,7 @@ def _check_schema(path: Path, schema) -> bool:
 def _null_rows(path: Path, name: str, col, base: int) -> None:
     if col.null_count:
         bad = np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False)) + base
-        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad.tolist())}")
 
 
 def _points(path: Path, name: str, col, base: int) -> tuple[np.ndarray, np.ndarray]:
@@ -99,7 +99,7 @@ def _points(path: Path, name: str, col, base: int) -> tuple[np.ndarray, np.ndarr
     if flat.null_count:
         owner = np.repeat(np.arange(len(lengths)), lengths)
         bad = np.unique(owner[flat.is_null().to_numpy(zero_copy_only=False)]) + base
-        raise PredictionError(f"{path}: column {name} holds null values in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: column {name} holds null values in {listed_rows(bad.tolist())}")
     return lengths, flat.to_numpy(zero_copy_only=False).astype(np.float32, copy=False)
 
 
@@ -111,14 +111,15 @@ def _batch_xy(path: Path, batch, base: int) -> np.ndarray:
     if differ.size:
         i = differ[0]
         raise PredictionError(
-            f"{path}: x and y have different lengths in {listed_rows(differ + base)} "
+            f"{path}: x and y have different lengths in {listed_rows((differ + base).tolist())} "
             f"(row {i + base}: {lx[i]} vs {ly[i]})"
         )
     bad = np.flatnonzero((lx != NUM_POINTS) & (lx != NUM_POINTS_10HZ))
     if bad.size:
         raise PredictionError(
-            f"{path}: wrong trajectory length {lx[bad[0]]} in {listed_rows(bad + base)}; expected {NUM_POINTS} points "
-            f"(2 Hz, track steps 15, 20, …, 90) or {NUM_POINTS_10HZ} (10 Hz, track steps 11, …, 90)"
+            f"{path}: wrong trajectory length {lx[bad[0]]} in {listed_rows((bad + base).tolist())}; "
+            f"expected {NUM_POINTS} points (2 Hz, track steps 15, 20, …, 90) or {NUM_POINTS_10HZ} "
+            f"(10 Hz, track steps 11, …, 90)"
         )
     starts = np.r_[0, np.cumsum(lx)[:-1]]
     pick = np.where((lx == NUM_POINTS_10HZ)[:, None], SUBSAMPLE_10HZ[None, :], np.arange(NUM_POINTS)[None, :])
@@ -129,7 +130,7 @@ def _batch_xy(path: Path, batch, base: int) -> np.ndarray:
     if not (fin_x.all() and fin_y.all()):
         owner = np.repeat(np.arange(len(lx)), lx)
         bad = np.unique(np.r_[owner[~fin_x], owner[~fin_y]]) + base
-        raise PredictionError(f"{path}: x/y contain NaN or inf in {listed_rows(bad)}")
+        raise PredictionError(f"{path}: x/y contain NaN or inf in {listed_rows(bad.tolist())}")
     return xy
 
 

@@ -18,6 +18,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from google.protobuf.message import DecodeError
@@ -141,123 +142,161 @@ def _metadata(msg) -> dict:
     return out
 
 
+@dataclass
+class _Collected:
+    """What the messages of one submission hold, gathered before the arrays are built.
+
+    Marginal: one row per trajectory (scenario code, object id, confidence, serialized Trajectory, where it
+    came from, for messages). Joint: one unit per scenario (code, the pair of object ids, the confidences, the
+    pair of serialized trajectories of each mode).
+    """
+
+    kind: str | None = None
+    metadata: dict | None = None
+    seen: dict[str, str] = field(default_factory=dict)  # scenario id -> label of the member that had it
+    names: list[str] = field(default_factory=list)
+    codes: list[int] = field(default_factory=list)
+    objects: list[int] = field(default_factory=list)
+    scores: list[float] = field(default_factory=list)
+    blobs: list[bytes] = field(default_factory=list)
+    where_rows: list[tuple[str, str, int, int]] = field(default_factory=list)
+    joint_units: list[tuple[int, tuple[int, int], list[float], list[tuple[bytes, bytes]]]] = field(
+        default_factory=list)
+
+
 def read_submission(path: str | os.PathLike[str]) -> PredictionSet:
     """Read a serialized MotionChallengeSubmission, or a (.tar.gz) archive of its shards."""
     path = Path(path)
     sub_class = _message("MotionChallengeSubmission")
-    kind = None
-    metadata = None
-    seen: dict[str, str] = {}  # scenario id -> label of the member that had it
-    names: list[str] = []
-    # marginal rows (one per trajectory) / joint units
-    codes, objects, scores, blobs, where_rows = [], [], [], [], []
-    joint_units: list[tuple[int, tuple[int, int], list[float], list[tuple[bytes, bytes]]]] = []
+    got = _Collected()
     for label, data in _payloads(path):
-        if not data:  # an empty message parses: it would be reported as "submission_type is 0"
-            raise PredictionError(f"{label}: empty (0 bytes), not a serialized MotionChallengeSubmission")
-        try:
-            msg = sub_class.FromString(data)
-        except DecodeError as exc:
-            raise PredictionError(f"{label}: not a serialized MotionChallengeSubmission ({exc})") from exc
-        stype = int(msg.submission_type)
-        if stype not in (MOTION_PREDICTION, INTERACTION_PREDICTION):
-            raise PredictionError(
-                f"{label}: submission_type is {stype}; it must be MOTION_PREDICTION (1) or "
-                f"INTERACTION_PREDICTION (2) (spec §9.2)"
-            )
-        this_kind = "marginal" if stype == MOTION_PREDICTION else "joint"
-        if kind is not None and this_kind != kind:
-            raise PredictionError(f"{label}: submission_type {stype} differs from the archive's other shards")
-        kind = this_kind
-        if metadata is None:
-            metadata = _metadata(msg)
+        msg = _parse_submission(label, data, sub_class, got)
         for sp in msg.scenario_predictions:
-            sid = sp.scenario_id
-            if not sid:
-                raise PredictionError(f"{label}: a ChallengeScenarioPredictions has no scenario_id")
-            if sid in seen:
-                raise PredictionError(f"{label}: scenario {sid!r} is predicted twice (also in {seen[sid]})")
-            seen[sid] = label
-            which = sp.WhichOneof("prediction_set")
-            if which is None:
-                raise PredictionError(
-                    f"{label}: scenario {sid!r} has neither single_predictions nor joint_prediction (spec §9.1)"
-                )
-            want = "single_predictions" if kind == "marginal" else "joint_prediction"
-            if which != want:
-                raise PredictionError(f"{label}: scenario {sid!r} has {which} in a submission of type {stype}")
-            code = len(names)
-            names.append(sid)
-            if kind == "marginal":
-                ids = set()
-                for p in sp.single_predictions.predictions:
-                    oid = int(p.object_id)
-                    if oid in ids:
-                        raise PredictionError(f"{label}: scenario {sid!r}: object {oid} is predicted twice")
-                    ids.add(oid)
-                    if not len(p.trajectories):
-                        # The official code returns early here and silently skips the rest (spec §9.4).
-                        raise PredictionError(f"{label}: scenario {sid!r}: object {oid} has no trajectories")
-                    for k, st in enumerate(p.trajectories):
-                        conf = float(st.confidence)
-                        _check_confidence(f"{label}: scenario {sid!r} object {oid} trajectory {k}", conf)
-                        codes.append(code)
-                        objects.append(oid)
-                        scores.append(conf)
-                        blobs.append(st.trajectory.SerializeToString())
-                        where_rows.append((label, sid, oid, k))
-                if not ids:
-                    raise PredictionError(f"{label}: scenario {sid!r} has an empty single_predictions")
+            code = _add_scenario(label, sp, got)
+            if got.kind == "marginal":
+                _add_marginal(label, sp, code, got)
             else:
-                jts = sp.joint_prediction.joint_trajectories
-                if not len(jts):
-                    raise PredictionError(f"{label}: scenario {sid!r}: joint_prediction has no joint_trajectories")
-                first = None
-                confs, pairs = [], []
-                for k, jt in enumerate(jts):
-                    where = f"{label}: scenario {sid!r} joint trajectory {k}"
-                    if len(jt.trajectories) != 2:
-                        raise PredictionError(
-                            f"{where}: has {len(jt.trajectories)} object trajectories, a joint prediction needs "
-                            f"exactly 2 (spec §9.1)"
-                        )
-                    a, b = jt.trajectories
-                    ids = (int(a.object_id), int(b.object_id))
-                    if ids[0] == ids[1]:
-                        raise PredictionError(f"{where}: object {ids[0]} appears twice (spec §8)")
-                    if first is None:
-                        first = tuple(sorted(ids))
-                    elif tuple(sorted(ids)) != first:
-                        raise PredictionError(
-                            f"{where}: objects {sorted(ids)} differ from the first joint trajectory's "
-                            f"{list(first)} (spec §8)"
-                        )
-                    conf = float(jt.confidence)
-                    _check_confidence(where, conf)
-                    confs.append(conf)
-                    by_id = {ids[0]: a, ids[1]: b}
-                    pairs.append(tuple(by_id[i].trajectory.SerializeToString() for i in first))
-                joint_units.append((code, first, confs, pairs))
-    if kind is None or not names:
+                _add_joint(label, sp, code, got)
+    if got.kind is None or not got.names:
         raise PredictionError(f"{path}: the submission holds no scenario predictions")
-    if kind == "marginal":
+    if got.kind == "joint":
+        return _joint_set(str(path), got.names, got.joint_units, got.metadata)
 
-        def label_of(i: int) -> str:
-            lab, sid, oid, k = where_rows[i]
-            return f"{lab}: scenario {sid!r} object {oid} trajectory {k}"
+    def label_of(i: int) -> str:
+        lab, sid, oid, k = got.where_rows[i]
+        return f"{lab}: scenario {sid!r} object {oid} trajectory {k}"
 
-        xy = _decode_trajectories(blobs, label_of)
-        return group_modes(
-            str(path),
-            names,
-            np.asarray(codes, dtype=np.int64),
-            np.asarray(objects, dtype=np.int64),
-            np.arange(len(codes), dtype=np.int64),  # list order
-            np.asarray(scores, dtype=np.float32),
-            xy,
-            metadata=metadata,
+    return group_modes(
+        str(path),
+        got.names,
+        np.asarray(got.codes, dtype=np.int64),
+        np.asarray(got.objects, dtype=np.int64),
+        np.arange(len(got.codes), dtype=np.int64),  # list order
+        np.asarray(got.scores, dtype=np.float32),
+        _decode_trajectories(got.blobs, label_of),
+        metadata=got.metadata,
+    )
+
+
+def _parse_submission(label: str, data: bytes, sub_class: Any, got: _Collected) -> Any:
+    """One member's MotionChallengeSubmission, its type checked against the archive's (spec §9.2)."""
+    if not data:  # an empty message parses: it would be reported as "submission_type is 0"
+        raise PredictionError(f"{label}: empty (0 bytes), not a serialized MotionChallengeSubmission")
+    try:
+        msg = sub_class.FromString(data)
+    except DecodeError as exc:
+        raise PredictionError(f"{label}: not a serialized MotionChallengeSubmission ({exc})") from exc
+    stype = int(msg.submission_type)
+    if stype not in (MOTION_PREDICTION, INTERACTION_PREDICTION):
+        raise PredictionError(
+            f"{label}: submission_type is {stype}; it must be MOTION_PREDICTION (1) or "
+            f"INTERACTION_PREDICTION (2) (spec §9.2)"
         )
-    return _joint_set(str(path), names, joint_units, metadata)
+    kind = "marginal" if stype == MOTION_PREDICTION else "joint"
+    if got.kind is not None and kind != got.kind:
+        raise PredictionError(f"{label}: submission_type {stype} differs from the archive's other shards")
+    got.kind = kind
+    if got.metadata is None:
+        got.metadata = _metadata(msg)
+    return msg
+
+
+def _add_scenario(label: str, sp: Any, got: _Collected) -> int:
+    """Check one ChallengeScenarioPredictions (an id, seen once, the prediction set of the submission's type);
+    returns its scenario code."""
+    sid = sp.scenario_id
+    if not sid:
+        raise PredictionError(f"{label}: a ChallengeScenarioPredictions has no scenario_id")
+    if sid in got.seen:
+        raise PredictionError(f"{label}: scenario {sid!r} is predicted twice (also in {got.seen[sid]})")
+    got.seen[sid] = label
+    which = sp.WhichOneof("prediction_set")
+    if which is None:
+        raise PredictionError(f"{label}: scenario {sid!r} has neither single_predictions nor joint_prediction "
+                              f"(spec §9.1)")
+    want = "single_predictions" if got.kind == "marginal" else "joint_prediction"
+    if which != want:
+        stype = MOTION_PREDICTION if got.kind == "marginal" else INTERACTION_PREDICTION
+        raise PredictionError(f"{label}: scenario {sid!r} has {which} in a submission of type {stype}")
+    got.names.append(sid)
+    return len(got.names) - 1
+
+
+def _add_marginal(label: str, sp: Any, code: int, got: _Collected) -> None:
+    """The trajectories of every object of one scenario's single_predictions, in list order."""
+    sid = sp.scenario_id
+    ids = set()
+    for p in sp.single_predictions.predictions:
+        oid = int(p.object_id)
+        if oid in ids:
+            raise PredictionError(f"{label}: scenario {sid!r}: object {oid} is predicted twice")
+        ids.add(oid)
+        if not len(p.trajectories):
+            # The official code returns early here and silently skips the rest (spec §9.4).
+            raise PredictionError(f"{label}: scenario {sid!r}: object {oid} has no trajectories")
+        for k, st in enumerate(p.trajectories):
+            conf = float(st.confidence)
+            _check_confidence(f"{label}: scenario {sid!r} object {oid} trajectory {k}", conf)
+            got.codes.append(code)
+            got.objects.append(oid)
+            got.scores.append(conf)
+            got.blobs.append(st.trajectory.SerializeToString())
+            got.where_rows.append((label, sid, oid, k))
+    if not ids:
+        raise PredictionError(f"{label}: scenario {sid!r} has an empty single_predictions")
+
+
+def _add_joint(label: str, sp: Any, code: int, got: _Collected) -> None:
+    """One scenario's joint_prediction: the same pair of objects in every joint trajectory (spec §8)."""
+    sid = sp.scenario_id
+    jts = sp.joint_prediction.joint_trajectories
+    if not len(jts):
+        raise PredictionError(f"{label}: scenario {sid!r}: joint_prediction has no joint_trajectories")
+    first: tuple[int, int] | None = None
+    confs: list[float] = []
+    pairs: list[tuple[bytes, bytes]] = []
+    for k, jt in enumerate(jts):
+        where = f"{label}: scenario {sid!r} joint trajectory {k}"
+        if len(jt.trajectories) != 2:
+            raise PredictionError(f"{where}: has {len(jt.trajectories)} object trajectories, a joint prediction "
+                                  f"needs exactly 2 (spec §9.1)")
+        a, b = jt.trajectories
+        ids = (int(a.object_id), int(b.object_id))
+        if ids[0] == ids[1]:
+            raise PredictionError(f"{where}: object {ids[0]} appears twice (spec §8)")
+        pair = (min(ids), max(ids))
+        if first is None:
+            first = pair
+        elif pair != first:
+            raise PredictionError(f"{where}: objects {list(pair)} differ from the first joint trajectory's "
+                                  f"{list(first)} (spec §8)")
+        conf = float(jt.confidence)
+        _check_confidence(where, conf)
+        confs.append(conf)
+        by_id = {ids[0]: a, ids[1]: b}
+        pairs.append((by_id[first[0]].trajectory.SerializeToString(), by_id[first[1]].trajectory.SerializeToString()))
+    assert first is not None
+    got.joint_units.append((code, first, confs, pairs))
 
 
 def _joint_set(source: str, names: list[str], units: list, metadata: dict | None) -> PredictionSet:

@@ -1,0 +1,63 @@
+"""`ConversionOptions`: how a conversion runs and writes, the same for every dataset.
+
+One frozen object shared by the converters (`convert_womd`, `convert_av1`, `convert_av2`, `convert`) and the
+command line (`kemp-preprocess`'s shared options build it once), so an option means one thing everywhere and is
+checked in one place. What a dataset's data means (targets, maps, per-shard grouping, the decoder) stays a
+parameter of its converter; how vectors are cut is `kemp_data.vectorize.config.VectorizeConfig`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from kemp_data.conversion.executors import EXECUTORS
+from kemp_data.conversion.results import ConversionError
+from kemp_data.shards.writer import FORMATS, resolve_compression
+
+__all__ = ["ConversionOptions"]
+
+
+@dataclass(frozen=True)
+class ConversionOptions:
+    """fmt: the shard format (`kemp_data.shards.writer.FORMATS`: parquet, arrow, npz).
+    compression: a codec of that format (None: its default; recorded in the manifest).
+    overwrite: replace an existing shard folder (else refused). resume: continue an interrupted run of the same
+        inputs and options, keeping its finished shards.
+    skip_corrupt: skip records (or files) that cannot be read, each reported with its file and offset, instead
+        of stopping at the first.
+    workers: processes (or Ray tasks) converting shards in parallel; the output never depends on it.
+    executor: "local" (worker processes) or "ray" (a local Ray instance, or the cluster at `address`).
+    records_per_shard: cut large files into shards of at most that many records (readers that can cut a file:
+        WOMD); None or 0: one shard per file (or per group of files).
+    """
+
+    fmt: str = "parquet"
+    compression: str | None = None
+    overwrite: bool = False
+    resume: bool = False
+    skip_corrupt: bool = False
+    workers: int = 1
+    executor: str = "local"
+    address: str | None = None
+    records_per_shard: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.fmt not in FORMATS:
+            raise ConversionError(f"unknown format {self.fmt!r} (choose from {', '.join(FORMATS)})")
+        try:
+            resolve_compression(self.fmt, self.compression)
+        except ValueError as exc:
+            raise ConversionError(str(exc)) from None
+        if self.executor not in EXECUTORS:
+            raise ConversionError(f"unknown executor {self.executor!r} (choose from {', '.join(EXECUTORS)})")
+        if self.workers < 1:
+            raise ConversionError(f"workers must be >= 1, not {self.workers}")
+        if self.records_per_shard is not None and self.records_per_shard < 0:
+            raise ConversionError(f"records per shard must be >= 1 (or 0: whole files), not {self.records_per_shard}")
+        if self.records_per_shard == 0:
+            object.__setattr__(self, "records_per_shard", None)
+
+    @property
+    def resolved_compression(self) -> str:
+        """The codec actually used: `compression`, or the format's default."""
+        return resolve_compression(self.fmt, self.compression)
