@@ -13,6 +13,7 @@ Field numbers: WOMD spec §10 (see scenario.proto). Only Scenario is decoded her
 
 from __future__ import annotations
 
+import inspect
 import sys
 from typing import Any, NamedTuple
 
@@ -23,8 +24,9 @@ from numba.extending import intrinsic
 
 from kemp_data.jit import njit
 
-# Indices into the counters array.
-C_TS, C_TRK, C_ST, C_OOI, C_TTP, C_MF, C_PT, C_ENTRY, C_EXIT, C_SL, C_DYN, C_LS = range(12)
+# Indices into the counters array: how many rows of each kind a scenario has (`_SPEC` names their arrays).
+(N_TIMESTAMPS, N_TRACKS, N_STATES, N_OBJECTS_OF_INTEREST, N_TRACKS_TO_PREDICT, N_MAP_FEATURES, N_MAP_POINTS,
+ N_ENTRY_LANES, N_EXIT_LANES, N_STOP_SIGN_LANES, N_DYNAMIC_STATES, N_LANE_STATES) = range(12)
 # Scalars array.
 S_ID_POS, S_ID_LEN, S_CUR, S_SDC, S_HAS_CUR, S_HAS_SDC = range(6)
 
@@ -316,9 +318,12 @@ def _point_run(buf, q, e, tag, row0, pts, scr):
 
 
 @njit
-def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, st_f32, st_valid, ooi, ttp,
-            mf_id, mf_kind, mf_sub, mf_speed, mf_npts, mf_nentry, mf_nexit, mf_nsl, pts, entry, exit_, sl,
-            dyn_nls, ls_lane, ls_state, ls_stop):
+def _decode(buf, scr, skip_map, cnt, sc,
+            timestamps, track_id, track_type, track_num_states, state_f64, state_f32, state_valid,
+            objects_of_interest, tracks_to_predict,
+            map_id, map_kind, map_subtype, map_speed_limit, map_num_points, map_num_entry, map_num_exit,
+            map_num_stop_lanes, map_points, entry_lanes, exit_lanes, stop_sign_lanes,
+            dyn_num_lane_states, lane_state_lane, lane_state_state, lane_state_stop_point):
     end = len(buf)
     pos = 0
     while pos < end:
@@ -326,27 +331,27 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
         fn, wt = tag >> 3, tag & 7
         if fn == 1 and wt == _WT_I64:  # timestamps_seconds, unpacked
             v, pos = _f64(buf, pos, end, scr)
-            if cnt[C_TS] < ts.shape[0]:
-                ts[cnt[C_TS]] = v
-            cnt[C_TS] += 1
+            if cnt[N_TIMESTAMPS] < timestamps.shape[0]:
+                timestamps[cnt[N_TIMESTAMPS]] = v
+            cnt[N_TIMESTAMPS] += 1
         elif fn == 1 and wt == _WT_LEN:  # timestamps_seconds, packed
             s, e = _len(buf, pos, end)
             if (e - s) % 8 != 0:
                 raise ValueError("packed double field length is not a multiple of 8")
             for p in range(s, e, 8):
                 v, _ = _f64(buf, p, e, scr)
-                if cnt[C_TS] < ts.shape[0]:
-                    ts[cnt[C_TS]] = v
-                cnt[C_TS] += 1
+                if cnt[N_TIMESTAMPS] < timestamps.shape[0]:
+                    timestamps[cnt[N_TIMESTAMPS]] = v
+                cnt[N_TIMESTAMPS] += 1
             pos = e
         elif fn == 2 and wt == _WT_LEN:  # tracks
             s, e = _len(buf, pos, end)
-            t = cnt[C_TRK]
+            t = cnt[N_TRACKS]
             nst = 0
-            fill = t < trk_id.shape[0]
+            fill = t < track_id.shape[0]
             if fill:
-                trk_id[t] = 0
-                trk_type[t] = 0
+                track_id[t] = 0
+                track_type[t] = 0
             p = s
             while p < e:
                 tg, p = _tag(buf, p, e)
@@ -354,24 +359,24 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
                 if f2 == 1 and w2 == _WT_VARINT:
                     v, p = _varint(buf, p, e)
                     if fill:
-                        trk_id[t] = np.int32(v)
+                        track_id[t] = np.int32(v)
                 elif f2 == 2 and w2 == _WT_VARINT:
                     v, p = _varint(buf, p, e)
                     if fill and 0 <= np.int32(v) <= 4:  # proto2 closed enum (an int32): unknown values are not stored
-                        trk_type[t] = np.int32(v)
+                        track_type[t] = np.int32(v)
                 elif f2 == 3 and w2 == _WT_LEN:
-                    p, k = _state_run(buf, p, e, cnt[C_ST], st_f64, st_f32, st_valid, scr)
-                    cnt[C_ST] += k
+                    p, k = _state_run(buf, p, e, cnt[N_STATES], state_f64, state_f32, state_valid, scr)
+                    cnt[N_STATES] += k
                     nst += k
                 else:
                     p = _skip(buf, p, e, w2)
             if fill:
-                trk_nst[t] = nst
-            cnt[C_TRK] += 1
+                track_num_states[t] = nst
+            cnt[N_TRACKS] += 1
             pos = e
         elif fn == 4:  # objects_of_interest (int32, packed or not)
             if wt == _WT_VARINT or wt == _WT_LEN:
-                pos, _ = _int64s(buf, pos, end, wt, cnt, C_OOI, ooi)
+                pos, _ = _int64s(buf, pos, end, wt, cnt, N_OBJECTS_OF_INTEREST, objects_of_interest)
             else:
                 pos = _skip(buf, pos, end, wt)
         elif fn == 5 and wt == _WT_LEN:  # scenario_id
@@ -389,11 +394,11 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
             sc[S_HAS_CUR] = 1
         elif fn == 11 and wt == _WT_LEN:  # tracks_to_predict
             s, e = _len(buf, pos, end)
-            r = cnt[C_TTP]
-            fill = r < ttp.shape[0]
+            r = cnt[N_TRACKS_TO_PREDICT]
+            fill = r < tracks_to_predict.shape[0]
             if fill:
-                ttp[r, 0] = 0
-                ttp[r, 1] = 0
+                tracks_to_predict[r, 0] = 0
+                tracks_to_predict[r, 1] = 0
             p = s
             while p < e:
                 tg, p = _tag(buf, p, e)
@@ -401,30 +406,30 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
                 if (f2 == 1 or f2 == 2) and w2 == _WT_VARINT:
                     v, p = _varint(buf, p, e)
                     if fill and (f2 == 1 or 0 <= np.int32(v) <= 2):
-                        ttp[r, f2 - 1] = np.int32(v)
+                        tracks_to_predict[r, f2 - 1] = np.int32(v)
                 else:
                     p = _skip(buf, p, e, w2)
-            cnt[C_TTP] += 1
+            cnt[N_TRACKS_TO_PREDICT] += 1
             pos = e
         elif fn == 7 and wt == _WT_LEN and not skip_map:  # dynamic_map_states
             s, e = _len(buf, pos, end)
-            d = cnt[C_DYN]
+            d = cnt[N_DYNAMIC_STATES]
             n = 0
-            fill_d = d < dyn_nls.shape[0]
+            fill_d = d < dyn_num_lane_states.shape[0]
             p = s
             while p < e:
                 tg, p = _tag(buf, p, e)
                 f2, w2 = tg >> 3, tg & 7
                 if f2 == 1 and w2 == _WT_LEN:
                     s3, e3 = _len(buf, p, e)
-                    r = cnt[C_LS]
-                    fill = r < ls_lane.shape[0]
+                    r = cnt[N_LANE_STATES]
+                    fill = r < lane_state_lane.shape[0]
                     if fill:
-                        ls_lane[r] = 0
-                        ls_state[r] = 0
-                        ls_stop[r, 0] = 0.0
-                        ls_stop[r, 1] = 0.0
-                        ls_stop[r, 2] = 0.0
+                        lane_state_lane[r] = 0
+                        lane_state_state[r] = 0
+                        lane_state_stop_point[r, 0] = 0.0
+                        lane_state_stop_point[r, 1] = 0.0
+                        lane_state_stop_point[r, 2] = 0.0
                     q = s3
                     # fast path: lane (a 1- or 2-byte varint), state (1 byte), stop_point (27 bytes: x, y, z),
                     # once each and in field order, how WOMD writes them; then nothing is left to parse
@@ -441,12 +446,12 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
                             lane = np.int64(buf[s3 + 1])
                             if q2 == s3 + 3:
                                 lane = (lane & 0x7F) | (np.int64(buf[s3 + 2]) << 7)
-                            ls_lane[r] = lane
+                            lane_state_lane[r] = lane
                             if buf[q2 + 1] <= 8:
-                                ls_state[r] = np.int32(buf[q2 + 1])
-                            ls_stop[r, 0] = _ld_f64(buf, q2 + 5)
-                            ls_stop[r, 1] = _ld_f64(buf, q2 + 14)
-                            ls_stop[r, 2] = _ld_f64(buf, q2 + 23)
+                                lane_state_state[r] = np.int32(buf[q2 + 1])
+                            lane_state_stop_point[r, 0] = _ld_f64(buf, q2 + 5)
+                            lane_state_stop_point[r, 1] = _ld_f64(buf, q2 + 14)
+                            lane_state_stop_point[r, 2] = _ld_f64(buf, q2 + 23)
                         q = e3
                     while q < e3:
                         tg3, q = _tag(buf, q, e3)
@@ -454,33 +459,33 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
                         if f3 == 1 and w3 == _WT_VARINT:
                             v, q = _varint(buf, q, e3)
                             if fill:
-                                ls_lane[r] = v
+                                lane_state_lane[r] = v
                         elif f3 == 2 and w3 == _WT_VARINT:
                             v, q = _varint(buf, q, e3)
                             if fill and 0 <= np.int32(v) <= 8:
-                                ls_state[r] = np.int32(v)
+                                lane_state_state[r] = np.int32(v)
                         elif f3 == 3 and w3 == _WT_LEN:
                             s4, e4 = _len(buf, q, e3)
-                            _map_point(buf, s4, e4, ls_stop, r if fill else -1, scr)
+                            _map_point(buf, s4, e4, lane_state_stop_point, r if fill else -1, scr)
                             q = e4
                         else:
                             q = _skip(buf, q, e3, w3)
-                    cnt[C_LS] += 1
+                    cnt[N_LANE_STATES] += 1
                     n += 1
                     p = e3
                 else:
                     p = _skip(buf, p, e, w2)
             if fill_d:
-                dyn_nls[d] = n
-            cnt[C_DYN] += 1
+                dyn_num_lane_states[d] = n
+            cnt[N_DYNAMIC_STATES] += 1
             pos = e
         elif fn == 8 and wt == _WT_LEN and not skip_map:  # map_features
             s, e = _len(buf, pos, end)
             pos = e
-            m = cnt[C_MF]
-            fill = m < mf_id.shape[0]
+            m = cnt[N_MAP_FEATURES]
+            fill = m < map_id.shape[0]
             kind = 0
-            pt0, en0, ex0, sl0 = cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL]
+            pt0, en0, ex0, sl0 = cnt[N_MAP_POINTS], cnt[N_ENTRY_LANES], cnt[N_EXIT_LANES], cnt[N_STOP_SIGN_LANES]
             single_pt = -1  # row of the stop sign position, merged if it appears twice
             fid = 0
             sub = 0
@@ -497,7 +502,9 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
                     continue
                 if f2 != kind:  # a new oneof member replaces the previous one
                     kind = f2
-                    cnt[C_PT], cnt[C_ENTRY], cnt[C_EXIT], cnt[C_SL] = pt0, en0, ex0, sl0  # its rows go
+                    # its rows go
+                    cnt[N_MAP_POINTS], cnt[N_ENTRY_LANES] = pt0, en0
+                    cnt[N_EXIT_LANES], cnt[N_STOP_SIGN_LANES] = ex0, sl0
                     single_pt = -1
                     sub = 0
                     speed = np.nan
@@ -517,69 +524,72 @@ def _decode(buf, scr, skip_map, cnt, sc, ts, trk_id, trk_type, trk_nst, st_f64, 
                             sub = np.int32(v)
                     elif ((kind == 3 and f3 == 8) or ((kind == 4 or kind == 5) and f3 == 2)
                           or (kind >= 8 and f3 == 1)) and w3 == _WT_LEN:
-                        q, k = _point_run(buf, q, e3, tg3, cnt[C_PT], pts, scr)
-                        cnt[C_PT] += k
+                        q, k = _point_run(buf, q, e3, tg3, cnt[N_MAP_POINTS], map_points, scr)
+                        cnt[N_MAP_POINTS] += k
                     elif kind == 3 and f3 == 9 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, cnt, C_ENTRY, entry)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, N_ENTRY_LANES, entry_lanes)
                     elif kind == 3 and f3 == 10 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, cnt, C_EXIT, exit_)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, N_EXIT_LANES, exit_lanes)
                     elif kind == 7 and f3 == 1 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, cnt, C_SL, sl)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, N_STOP_SIGN_LANES, stop_sign_lanes)
                     elif kind == 7 and f3 == 2 and w3 == _WT_LEN:
                         s4, e4 = _len(buf, q, e3)
                         if single_pt < 0:
-                            single_pt = cnt[C_PT]
-                            if single_pt < pts.shape[0]:
-                                pts[single_pt, 0] = 0.0
-                                pts[single_pt, 1] = 0.0
-                                pts[single_pt, 2] = 0.0
-                            cnt[C_PT] += 1
-                        _map_point(buf, s4, e4, pts, single_pt if single_pt < pts.shape[0] else -1, scr)
+                            single_pt = cnt[N_MAP_POINTS]
+                            if single_pt < map_points.shape[0]:
+                                map_points[single_pt, 0] = 0.0
+                                map_points[single_pt, 1] = 0.0
+                                map_points[single_pt, 2] = 0.0
+                            cnt[N_MAP_POINTS] += 1
+                        _map_point(buf, s4, e4, map_points, single_pt if single_pt < map_points.shape[0] else -1, scr)
                         q = e4
                     else:
                         q = _skip(buf, q, e3, w3)
             if fill:
-                mf_id[m] = fid
-                mf_kind[m] = kind
-                mf_sub[m] = sub
-                mf_speed[m] = speed
-                mf_npts[m] = cnt[C_PT] - pt0
-                mf_nentry[m] = cnt[C_ENTRY] - en0
-                mf_nexit[m] = cnt[C_EXIT] - ex0
-                mf_nsl[m] = cnt[C_SL] - sl0
-            cnt[C_MF] += 1
+                map_id[m] = fid
+                map_kind[m] = kind
+                map_subtype[m] = sub
+                map_speed_limit[m] = speed
+                map_num_points[m] = cnt[N_MAP_POINTS] - pt0
+                map_num_entry[m] = cnt[N_ENTRY_LANES] - en0
+                map_num_exit[m] = cnt[N_EXIT_LANES] - ex0
+                map_num_stop_lanes[m] = cnt[N_STOP_SIGN_LANES] - sl0
+            cnt[N_MAP_FEATURES] += 1
         else:
             pos = _skip(buf, pos, end, wt)
     return 0
 
 
 _SPEC = {  # output key: (counter, row shape, dtype)
-    "timestamps": (C_TS, (), np.float64),
-    "track_id": (C_TRK, (), np.int64),
-    "track_type": (C_TRK, (), np.int32),
-    "track_num_states": (C_TRK, (), np.int64),
-    "state_f64": (C_ST, (3,), np.float64),
-    "state_f32": (C_ST, (6,), np.float32),
-    "state_valid": (C_ST, (), np.bool_),
-    "objects_of_interest": (C_OOI, (), np.int64),
-    "tracks_to_predict": (C_TTP, (2,), np.int64),
-    "map_id": (C_MF, (), np.int64),
-    "map_kind": (C_MF, (), np.int32),
-    "map_subtype": (C_MF, (), np.int32),
-    "map_speed_limit": (C_MF, (), np.float64),
-    "map_num_points": (C_MF, (), np.int64),
-    "map_num_entry": (C_MF, (), np.int64),
-    "map_num_exit": (C_MF, (), np.int64),
-    "map_num_stop_lanes": (C_MF, (), np.int64),
-    "map_points": (C_PT, (3,), np.float64),
-    "entry_lanes": (C_ENTRY, (), np.int64),
-    "exit_lanes": (C_EXIT, (), np.int64),
-    "stop_sign_lanes": (C_SL, (), np.int64),
-    "dyn_num_lane_states": (C_DYN, (), np.int64),
-    "lane_state_lane": (C_LS, (), np.int64),
-    "lane_state_state": (C_LS, (), np.int32),
-    "lane_state_stop_point": (C_LS, (3,), np.float64),
+    "timestamps": (N_TIMESTAMPS, (), np.float64),
+    "track_id": (N_TRACKS, (), np.int64),
+    "track_type": (N_TRACKS, (), np.int32),
+    "track_num_states": (N_TRACKS, (), np.int64),
+    "state_f64": (N_STATES, (3,), np.float64),
+    "state_f32": (N_STATES, (6,), np.float32),
+    "state_valid": (N_STATES, (), np.bool_),
+    "objects_of_interest": (N_OBJECTS_OF_INTEREST, (), np.int64),
+    "tracks_to_predict": (N_TRACKS_TO_PREDICT, (2,), np.int64),
+    "map_id": (N_MAP_FEATURES, (), np.int64),
+    "map_kind": (N_MAP_FEATURES, (), np.int32),
+    "map_subtype": (N_MAP_FEATURES, (), np.int32),
+    "map_speed_limit": (N_MAP_FEATURES, (), np.float64),
+    "map_num_points": (N_MAP_FEATURES, (), np.int64),
+    "map_num_entry": (N_MAP_FEATURES, (), np.int64),
+    "map_num_exit": (N_MAP_FEATURES, (), np.int64),
+    "map_num_stop_lanes": (N_MAP_FEATURES, (), np.int64),
+    "map_points": (N_MAP_POINTS, (3,), np.float64),
+    "entry_lanes": (N_ENTRY_LANES, (), np.int64),
+    "exit_lanes": (N_EXIT_LANES, (), np.int64),
+    "stop_sign_lanes": (N_STOP_SIGN_LANES, (), np.int64),
+    "dyn_num_lane_states": (N_DYNAMIC_STATES, (), np.int64),
+    "lane_state_lane": (N_LANE_STATES, (), np.int64),
+    "lane_state_state": (N_LANE_STATES, (), np.int32),
+    "lane_state_stop_point": (N_LANE_STATES, (3,), np.float64),
 }
+# `_decode` takes the arrays by the names of `_SPEC`: the call passes them in the order of its parameters.
+_DECODE_ARRAYS = tuple(inspect.signature(_decode.py_func).parameters)[5:]
+assert sorted(_DECODE_ARRAYS) == sorted(_SPEC), "_decode's parameters must be the keys of _SPEC"
 
 
 def decode_scenario_arrays(payload: bytes, tracks_only: bool = False) -> dict[str, np.ndarray | int | str | bool]:
@@ -625,13 +635,13 @@ def _decode_arrays(payload: bytes, cap: np.ndarray, tracks_only: bool) -> tuple[
     cnt = np.zeros(12, np.int64)
     sc = np.zeros(6, np.int64)
     out: dict[str, Any] = {k: np.empty((cap[c], *shape), dtype) for k, (c, shape, dtype) in _SPEC.items()}
-    _decode(buf, scr, tracks_only, cnt, sc, *out.values())
+    _decode(buf, scr, tracks_only, cnt, sc, *[out[k] for k in _DECODE_ARRAYS])
     if (cnt > cap).any():
         exact = cnt.copy()
         cnt[:] = 0
         sc[:] = 0
         out = {k: np.empty((exact[c], *shape), dtype) for k, (c, shape, dtype) in _SPEC.items()}
-        _decode(buf, scr, tracks_only, cnt, sc, *out.values())
+        _decode(buf, scr, tracks_only, cnt, sc, *[out[k] for k in _DECODE_ARRAYS])
     out = {k: out[k][: cnt[c]] for k, (c, _, _) in _SPEC.items()}
     # objects_of_interest is int32 on the wire: protobuf keeps the low 32 bits of the varint, as for track ids.
     out["objects_of_interest"] = out["objects_of_interest"].astype(np.int32).astype(np.int64)

@@ -91,7 +91,7 @@ def test_guess_grows_with_the_densest_scenario_and_a_denser_one_still_decodes(mo
     dense = w.scenario(features=[w.map_feature(1, (w.ROAD_LINE, w.f_bytes(2, w.map_point()) * 500))])
     want, counts = _decode_arrays(dense, np.zeros(12, np.int64), False)
     guess = (_wire._DENSITY * (len(dense) * _wire._SLACK)).astype(np.int64)
-    assert counts[_wire.C_PT] == 500 and guess[_wire.C_PT] < 500
+    assert counts[_wire.N_MAP_POINTS] == 500 and guess[_wire.N_MAP_POINTS] < 500
     _assert_same(decode_scenario_arrays(dense), want, "denser")
 
 
