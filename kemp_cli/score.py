@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -49,7 +52,7 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
       kemp-score av1_preds.parquet --dataset av1 -g av1/val/data --map-dir map_files
       kemp-score challenge_submission.parquet --dataset av2 -g av2/val --task multi
     """
-    from kemp_metrics.score.report import format_table, write_json, write_per_agent
+    from kemp_metrics.score.report import format_table
     from kemp_metrics.score.womd import score_womd
     from kemp_metrics.womd import MotionMetricsConfig
     from kemp_viz import require_matplotlib
@@ -71,18 +74,10 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
         if pr_curves is not None:
             require_matplotlib("--pr-curves")  # fail before the long part
         config = MotionMetricsConfig(trajectory_rules=rules)  # type: ignore[arg-type]
-        progress = None
-        if not quiet and sys.stderr.isatty():
-            def progress(n: int) -> None:
-                click.echo(f"\rground truth: {n} scenarios", err=True, nl=False)
-        result = score_womd(predictions, paths, config=config, allow_missing=allow_missing, workers=workers,
-                            progress=progress)
-        if progress is not None:
-            click.echo("\r\033[K", err=True, nl=False)
-        if json_path is not None:
-            write_json(result, json_path)
-        if per_agent is not None:
-            write_per_agent(result, per_agent)
+        with _scenario_counter(quiet, every=1) as progress:
+            result = score_womd(predictions, paths, config=config, allow_missing=allow_missing, workers=workers,
+                                progress=progress)
+        _write_reports(result, json_path, per_agent)
         if pr_curves is not None:
             plot_pr_curves(result, pr_curves)
     click.echo(format_table(result))
@@ -107,28 +102,47 @@ def _score_argoverse(predictions: Path, paths: list[Path], dataset: str, task: s
     if dataset == "av2" and map_dir is not None:
         raise click.UsageError("--map-dir is for av1 (av2: --dac reads each scenario's map JSON)")
     from kemp_metrics.score.argoverse import score_argoverse
-    from kemp_metrics.score.report import format_table, write_json, write_per_agent
+    from kemp_metrics.score.report import format_table
 
     with fail_on_error():
-        progress = None
-        if not quiet and sys.stderr.isatty():
-            def progress(n: int) -> None:
-                if n % 100 == 0:
-                    click.echo(f"\rground truth: {n} scenarios", err=True, nl=False)
-        result = score_argoverse(predictions, paths, dataset=dataset, task=task, map_dir=map_dir,  # type: ignore[arg-type]
-                                 dac=dac or None, allow_missing=allow_missing, progress=progress)
-        if progress is not None:
-            click.echo("\r\033[K", err=True, nl=False)
-        if json_path is not None:
-            write_json(result, json_path)
-        if per_agent is not None:
-            write_per_agent(result, per_agent)
+        with _scenario_counter(quiet, every=100) as progress:
+            result = score_argoverse(predictions, paths, dataset=dataset, task=task,  # type: ignore[arg-type]
+                                     map_dir=map_dir, dac=dac or None, allow_missing=allow_missing,
+                                     progress=progress)
+        _write_reports(result, json_path, per_agent)
     click.echo(format_table(result))
     what = "scored agents" if task == "single" else "scored actors"
     click.echo(f"scored {len(result.track_id)} {what} in {len(set(result.scenario_id))} scenarios ({dataset}, "
                f"{'single-agent' if task == 'single' else 'multi-world'}; miss threshold 2 m)")
     if result.missing:
         click.echo(f"missing (not scored): {result.missing.describe()}", err=True)
+
+
+@contextlib.contextmanager
+def _scenario_counter(quiet: bool, every: int) -> Iterator[Callable[[int], None] | None]:
+    """A `progress(n)` that counts ground-truth scenarios on stderr (every `every`-th), on a terminal only;
+    the line is cleared when scoring ends."""
+    if quiet or not sys.stderr.isatty():
+        yield None
+        return
+
+    def progress(n: int) -> None:
+        if n % every == 0:
+            click.echo(f"\rground truth: {n} scenarios", err=True, nl=False)
+
+    try:
+        yield progress
+    finally:
+        click.echo("\r\033[K", err=True, nl=False)
+
+
+def _write_reports(result: Any, json_path: Path | None, per_agent: Path | None) -> None:
+    from kemp_metrics.score.report import write_json, write_per_agent
+
+    if json_path is not None:
+        write_json(result, json_path)
+    if per_agent is not None:
+        write_per_agent(result, per_agent)
 
 
 if __name__ == "__main__":

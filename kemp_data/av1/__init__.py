@@ -24,9 +24,12 @@ from kemp_data.av1.vector_map import (
     read_vector_map,
     write_vector_map,
 )
+from kemp_data.io.moved import moved_names
 
 __all__ = [
     "CURRENT_INDEX", "DEFAULT_PER_SHARD", "PATTERNS", "Av1FormatError", "Av1Reader", "Av1Sequence", "CityMaps",
     "LaneSegment", "VectorMap", "VectorMapError", "find_city_map", "parse_sequence_csv", "read_av1_file",
     "read_vector_map", "scene_from_sequence", "write_vector_map",
 ]
+
+__getattr__ = moved_names(__name__, {"convert_av1": "kemp_data.conversion:convert_av1"})

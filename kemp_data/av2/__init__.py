@@ -18,9 +18,12 @@ from kemp_data.av2.adapter import (
 )
 from kemp_data.av2.map_json import Av2MapError, find_map_json, read_map_json, write_map_json
 from kemp_data.av2.reader import DEFAULT_PER_SHARD, PATTERNS, Av2Reader
+from kemp_data.io.moved import moved_names
 
 __all__ = [
     "CURRENT_INDEX", "DEFAULT_PER_SHARD", "PATTERNS", "Av2Reader", "Av2FormatError", "Av2MapError", "Av2Scenario",
     "find_map_json", "parse_scenario_parquet", "read_av2_scenario", "read_map_json", "scene_from_scenario",
     "write_map_json",
 ]
+
+__getattr__ = moved_names(__name__, {"convert_av2": "kemp_data.conversion:convert_av2"})

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from kemp_data.av1.adapter import TARGET_MODES as AV1_TARGET_MODES
 from kemp_data.av1.adapter import TargetMode as Av1TargetMode
@@ -20,7 +21,7 @@ from kemp_data.av2.adapter import TargetMode as Av2TargetMode
 from kemp_data.av2.reader import DEFAULT_PER_SHARD as AV2_PER_SHARD
 from kemp_data.av2.reader import PATTERNS as AV2_PATTERNS
 from kemp_data.av2.reader import Av2Reader, split_folder
-from kemp_data.conversion.options import ConversionOptions
+from kemp_data.conversion.options import ConversionOptions, options_from
 from kemp_data.conversion.plan import chunk_files
 from kemp_data.conversion.results import ConversionError, ConversionSummary
 from kemp_data.conversion.run import convert
@@ -40,6 +41,7 @@ def convert_womd(
     *,
     decoder: Decoder = "numba",
     progress: Callable[[int, int], None] | None = None,
+    **legacy: Any,
 ) -> ConversionSummary:
     """Convert WOMD Scenario TFRecord files (or folders of them, or URLs) to an agent-centric shard folder.
 
@@ -47,7 +49,7 @@ def convert_womd(
     of at most that many records). `decoder`: "numba" (the wire decoder) or "protobuf" (the reference).
     """
     config = config or VectorizeConfig.for_dataset("womd")
-    opts = options or ConversionOptions()
+    opts = options_from("convert_womd", options, legacy)
     return convert(inputs, out_dir, dataset="womd", reader=WomdReader(decoder, opts.skip_corrupt),
                    patterns=WOMD_PATTERNS, config=config, options=opts, progress=progress,
                    extra_manifest={"decoder": decoder})
@@ -64,6 +66,7 @@ def convert_av1(
     per_shard: int = AV1_PER_SHARD,
     map_radius_m: float = 100.0,
     progress: Callable[[int, int], None] | None = None,
+    **legacy: Any,
 ) -> ConversionSummary:
     """Convert AV1 forecasting CSVs (or folders of them) to an agent-centric shard folder.
 
@@ -72,7 +75,7 @@ def convert_av1(
     Without `map_dir` the samples carry no map. `per_shard` CSVs per shard. `options`: `ConversionOptions`.
     """
     config = config or VectorizeConfig.for_dataset("av1")
-    opts = options or ConversionOptions()
+    opts = options_from("convert_av1", options, legacy)
     _no_record_spans("av1", opts)
     if targets not in AV1_TARGET_MODES:
         raise ConversionError(f"targets must be one of {', '.join(AV1_TARGET_MODES)}, not {targets!r}")
@@ -99,6 +102,7 @@ def convert_av2(
     targets: Av2TargetMode = "focal",
     per_shard: int = AV2_PER_SHARD,
     progress: Callable[[int, int], None] | None = None,
+    **legacy: Any,
 ) -> ConversionSummary:
     """Convert AV2 scenarios to an agent-centric shard folder.
 
@@ -108,7 +112,7 @@ def convert_av2(
     per shard. `options`: `ConversionOptions`.
     """
     config = config or VectorizeConfig.for_dataset("av2")
-    opts = options or ConversionOptions()
+    opts = options_from("convert_av2", options, legacy)
     _no_record_spans("av2", opts)
     if targets not in AV2_TARGET_MODES:
         raise ConversionError(f"targets must be one of {', '.join(AV2_TARGET_MODES)}, not {targets!r}")

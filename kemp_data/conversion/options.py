@@ -8,13 +8,15 @@ parameter of its converter; how vectors are cut is `kemp_data.vectorize.config.V
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, fields
+from typing import Any
 
 from kemp_data.conversion.executors import EXECUTORS
 from kemp_data.conversion.results import ConversionError
 from kemp_data.shards.writer import FORMATS, resolve_compression
 
-__all__ = ["ConversionOptions"]
+__all__ = ["ConversionOptions", "options_from"]
 
 
 @dataclass(frozen=True)
@@ -61,3 +63,20 @@ class ConversionOptions:
     def resolved_compression(self) -> str:
         """The codec actually used: `compression`, or the format's default."""
         return resolve_compression(self.fmt, self.compression)
+
+
+def options_from(function: str, options: ConversionOptions | None, legacy: dict[str, Any]) -> ConversionOptions:
+    """The options of a converter call: `options`, or (deprecated, until kemp 0.4) the keyword options the
+    converters took before `ConversionOptions` (``convert_womd(..., fmt="arrow", workers=2)``)."""
+    if not legacy:
+        return options or ConversionOptions()
+    known = {f.name for f in fields(ConversionOptions)}
+    unknown = [k for k in legacy if k not in known]
+    if unknown:
+        raise TypeError(f"{function}() got an unexpected keyword argument {unknown[0]!r}")
+    given = ", ".join(f"{k}=" for k in legacy)
+    if options is not None:
+        raise TypeError(f"{function}(): both options= and {given} given; put them all in options")
+    warnings.warn(f"{function}({given}): pass options=ConversionOptions(...) instead (the keywords go in kemp 0.4)",
+                  DeprecationWarning, stacklevel=3)
+    return ConversionOptions(**legacy)

@@ -11,6 +11,7 @@ areas are `kemp_metrics.io.argoverse`; scoring a file is `kemp_metrics.score.arg
 | `reference.py` | the plain-numpy oracle (AV1 `get_displacement_errors_and_miss_rate`, av2's primitives) |
 """
 
+from kemp_data.io.moved import moved_names
 from kemp_metrics.argoverse.config import (
     AV1_FUTURE_STEPS,
     AV2_FUTURE_STEPS,
@@ -58,3 +59,12 @@ __all__ = [
     "compute_multi_world_metrics",
     "trajectory_errors",
 ]
+
+# What this package exported before the I/O and scoring moved out (aliases until kemp 0.4; CHANGELOG.md).
+__getattr__ = moved_names(__name__, {
+    **{name: f"kemp_metrics.io.argoverse.predictions:{name}" for name in (
+        "ArgoversePredictions", "predictions_from_arrays", "read_argoverse_parquet", "read_argoverse_predictions",
+        "read_challenge_submission", "write_argoverse_parquet", "write_av1_h5", "write_challenge_submission")},
+    **{name: f"kemp_metrics.score.argoverse:{name}" for name in (
+        "ArgoverseMissing", "ArgoverseScoreResult", "score_argoverse")},
+})

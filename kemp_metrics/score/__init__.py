@@ -10,3 +10,13 @@
 
 Import from the modules (``from kemp_metrics.score.womd import score_womd``): each loads only its dataset.
 """
+
+from kemp_data.io.moved import moved_names
+
+# `kemp_metrics.score` was one module; its names now live in kemp_metrics.score.womd (aliases until kemp 0.4).
+__getattr__ = moved_names(__name__, {
+    "score_womd": "kemp_metrics.score.womd:score_womd",
+    "check_predictions": "kemp_metrics.score.womd:check_predictions",
+    "ScoreResult": "kemp_metrics.score.womd:ScoreResult",
+    "MissingReport": "kemp_metrics.score.missing:MissingReport",
+})

@@ -1,15 +1,8 @@
 """The WOMD motion metrics over pooled arrays (WOMD spec §2–§8): per-unit evaluation and its aggregation.
 
-The inputs and results are the types of `kemp_metrics.womd.types`. Input form
-----------
-All scenarios are pooled into flat arrays, so a result never depends on how scenarios are batched
-(spec §7, issue #545): mAP samples are pooled globally, and scenarios are never merged by accident
-(the official op merges rows that share a scenario id, and defaults ids to 0..B-1 per call).
-
-``GroundTruth`` holds every track of every scenario, concatenated; scenario ``i`` owns track rows
-``scenario_offsets[i]:scenario_offsets[i + 1]``. ``Predictions`` holds one *unit* per
-MultimodalPrediction: one object (marginal, N = 1) or one interacting pair (joint, N = 2), each with
-K joint trajectories in list order. A unit points at its agents' GT rows with ``track_index``.
+The inputs and results, and how scenarios are pooled into them, are the types of `kemp_metrics.womd.types`.
+`evaluate_units` runs the numba kernels (`_kernels`) or the plain-numpy oracle (`reference`) per unit;
+`aggregate_units` pools every unit at once into the official breakdowns (spec §7).
 """
 
 from __future__ import annotations
