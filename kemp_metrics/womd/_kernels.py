@@ -292,6 +292,116 @@ def first_overlap_step(states, valid, track_id, rows, c0, c1, traj_mode, h, r, l
     return last_step + 1
 
 
+@njit
+def unit_speed_scales(states, rows, h, speed_lo, speed_hi, scale_lo, scale_hi):
+    """(N,) the miss thresholds' speed scale of each agent of a unit, from the GT speed at the current index,
+    valid or not (spec §4)."""
+    scale = np.empty(rows.shape[0])
+    for a in range(rows.shape[0]):
+        row = rows[a]
+        v = F32(math.hypot(np.float64(states[row, h, 5]), np.float64(states[row, h, 6])))
+        scale[a] = speed_scale(np.float64(v), speed_lo, speed_hi, scale_lo, scale_hi)
+    return scale
+
+
+@njit
+def modes_by_confidence(scores, kk):
+    """The first kk modes in descending confidence, a stable insertion sort (spec §5.2; the order of ties does
+    not change the mAP samples)."""
+    order = np.empty(kk, dtype=np.int64)
+    for k in range(kk):
+        order[k] = k
+    for i in range(1, kk):
+        cur = order[i]
+        q = i - 1
+        while q >= 0 and scores[order[q]] < scores[cur]:
+            order[q + 1] = order[q]
+            q -= 1
+        order[q + 1] = cur
+    return order
+
+
+@njit
+def displacement_at_step(states, valid, rows, traj, kk, m, r, h, lat_thr, lon_thr, scale, is_match):
+    """One unit at one measurement step m (spec §2, §4): the best mode by ADE and by FDE (over its agents, each
+    ADE over the valid steps up to m), whether the GT is valid at m for every agent (`defined`), and the first
+    mode whose every agent is within the speed-scaled lateral and longitudinal thresholds (is_match[k] is set
+    for every mode when defined). Returns (best_ade, ade_mode, best_fde, fde_mode, first_match, defined)."""
+    n_agents = rows.shape[0]
+    tm = (m + 1) * r + h
+    best_ade = np.inf
+    best_ade_k = -1
+    best_fde = np.inf
+    best_fde_k = -1
+    defined = True
+    for a in range(n_agents):
+        if not valid[rows[a], tm]:
+            defined = False
+    first_match = -1
+    for k in range(kk):
+        ade_sum = 0.0
+        ade_ok = True
+        fde_sum = 0.0
+        match = True
+        for a in range(n_agents):
+            row = rows[a]
+            acc = 0.0
+            cnt = 0
+            for i in range(m + 1):
+                t = (i + 1) * r + h
+                if valid[row, t]:
+                    acc += math.hypot(
+                        np.float64(traj[k, a, i, 0]) - np.float64(states[row, t, 0]),
+                        np.float64(traj[k, a, i, 1]) - np.float64(states[row, t, 1]),
+                    )
+                    cnt += 1
+            if cnt == 0:
+                ade_ok = False
+            else:
+                ade_sum += acc / cnt
+            if defined:
+                ex = np.float64(traj[k, a, m, 0]) - np.float64(states[row, tm, 0])
+                ey = np.float64(traj[k, a, m, 1]) - np.float64(states[row, tm, 1])
+                fde_sum += math.hypot(ex, ey)
+                g = np.float64(F32(states[row, tm, 4]))
+                c = math.cos(-g)
+                sn = math.sin(-g)
+                lon = ex * c - ey * sn
+                lat = ex * sn + ey * c
+                if abs(lat) / scale[a] > lat_thr or abs(lon) / scale[a] > lon_thr:
+                    match = False
+        if ade_ok:
+            val = ade_sum / n_agents
+            if val < best_ade:
+                best_ade = val
+                best_ade_k = k
+        if defined:
+            val = fde_sum / n_agents
+            if val < best_fde:
+                best_fde = val
+                best_fde_k = k
+            is_match[k] = match
+            if match and first_match < 0:
+                first_match = k
+    return best_ade, best_ade_k, best_fde, best_fde_k, first_match, defined
+
+
+@njit
+def ap_codes(order, is_match, kk, hard, soft):
+    """The mAP true-positive codes of a unit's modes at one step, in confidence order (spec §5.2): hard 1 for
+    the first matching mode, 0 for the others; soft the same, but later matches left out (-1)."""
+    found = False
+    for q in range(kk):
+        k = order[q]
+        mt = is_match[k]
+        hard[k] = 1 if (mt and not found) else 0
+        if mt and found:
+            soft[k] = -1  # soft mAP ignores later matches (spec §5.2)
+        else:
+            soft[k] = hard[k]
+        found = found or mt
+
+
 @njit_parallel
 def evaluate_units(
     states,
@@ -326,89 +436,21 @@ def evaluate_units(
     soft,
     ap_defined,
 ):
+    """Every per-unit value, one unit per parallel iteration: displacement and miss (`displacement_at_step`),
+    the mAP codes (`ap_codes`) at each measurement step, and the overlap of the most confident mode."""
     n_units = unit_rows.shape[0]
-    n_agents = unit_rows.shape[1]
     n_steps = msteps.shape[0]
     last_step = 0
     for j in range(n_steps):
         last_step = max(last_step, msteps[j])
     for u in nb.prange(n_units):
         kk = min(num_modes[u], k_max)
-        scale = np.empty(n_agents)
-        for a in range(n_agents):
-            row = unit_rows[u, a]
-            # Speed from the GT at the current index, valid or not (spec §4).
-            v = F32(math.hypot(np.float64(states[row, h, 5]), np.float64(states[row, h, 6])))
-            scale[a] = speed_scale(np.float64(v), speed_lo, speed_hi, scale_lo, scale_hi)
-        order = np.empty(kk, dtype=np.int64)
-        for k in range(kk):
-            order[k] = k
-        # Stable insertion sort by confidence, descending (spec §5.2; tie order does not change samples).
-        for i in range(1, kk):
-            cur = order[i]
-            q = i - 1
-            while q >= 0 and scores[u, order[q]] < scores[u, cur]:
-                order[q + 1] = order[q]
-                q -= 1
-            order[q + 1] = cur
+        scale = unit_speed_scales(states, unit_rows[u], h, speed_lo, speed_hi, scale_lo, scale_hi)
+        order = modes_by_confidence(scores[u], kk)
         is_match = np.zeros(kk, dtype=np.bool_)
         for j in range(n_steps):
-            m = msteps[j]
-            tm = (m + 1) * r + h
-            best_ade = np.inf
-            best_ade_k = -1
-            best_fde = np.inf
-            best_fde_k = -1
-            defined = True
-            for a in range(n_agents):
-                if not valid[unit_rows[u, a], tm]:
-                    defined = False
-            first_match = -1
-            for k in range(kk):
-                ade_sum = 0.0
-                ade_ok = True
-                fde_sum = 0.0
-                match = True
-                for a in range(n_agents):
-                    row = unit_rows[u, a]
-                    acc = 0.0
-                    cnt = 0
-                    for i in range(m + 1):
-                        t = (i + 1) * r + h
-                        if valid[row, t]:
-                            acc += math.hypot(
-                                np.float64(traj[u, k, a, i, 0]) - np.float64(states[row, t, 0]),
-                                np.float64(traj[u, k, a, i, 1]) - np.float64(states[row, t, 1]),
-                            )
-                            cnt += 1
-                    if cnt == 0:
-                        ade_ok = False
-                    else:
-                        ade_sum += acc / cnt
-                    if defined:
-                        ex = np.float64(traj[u, k, a, m, 0]) - np.float64(states[row, tm, 0])
-                        ey = np.float64(traj[u, k, a, m, 1]) - np.float64(states[row, tm, 1])
-                        fde_sum += math.hypot(ex, ey)
-                        g = np.float64(F32(states[row, tm, 4]))
-                        c = math.cos(-g)
-                        sn = math.sin(-g)
-                        lon = ex * c - ey * sn
-                        lat = ex * sn + ey * c
-                        if abs(lat) / scale[a] > lat_thr[j] or abs(lon) / scale[a] > lon_thr[j]:
-                            match = False
-                if ade_ok:
-                    val = ade_sum / n_agents
-                    if val < best_ade:
-                        best_ade = val
-                        best_ade_k = k
-                if defined:
-                    val = fde_sum / n_agents
-                    if val < best_fde:
-                        best_fde = val
-                        best_fde_k = k
-                    is_match[k] = match
-                    if match and first_match < 0:
-                        first_match = k
+            best_ade, best_ade_k, best_fde, best_fde_k, first_match, defined = displacement_at_step(
+                states, valid, unit_rows[u], traj[u], kk, msteps[j], r, h, lat_thr[j], lon_thr[j], scale, is_match)
             min_ade[u, j] = best_ade if best_ade_k >= 0 else np.nan
             ade_mode[u, j] = best_ade_k
             min_fde[u, j] = best_fde if best_fde_k >= 0 else np.nan
@@ -420,35 +462,15 @@ def evaluate_units(
             if defined and kk > 0:
                 miss[u, j] = 0 if first_match >= 0 else 1
                 ap_defined[u, j] = True
-                found = False
-                for q in range(kk):
-                    k = order[q]
-                    mt = is_match[k]
-                    hard[u, j, k] = 1 if (mt and not found) else 0
-                    if mt and found:
-                        soft[u, j, k] = -1  # soft mAP ignores later matches (spec §5.2)
-                    else:
-                        soft[u, j, k] = hard[u, j, k]
-                    found = found or mt
+                ap_codes(order, is_match, kk, hard[u, j], soft[u, j])
             else:
                 miss[u, j] = -1
                 ap_defined[u, j] = False
         # Overlap (spec §6): one joint prediction, every step up to the largest measurement step.
         sel = select_overlap_mode(scores[u], num_modes[u], k_max)
         overlap_mode[u] = sel
-        s_first = first_overlap_step(
-            states,
-            valid,
-            track_id,
-            unit_rows[u],
-            unit_c0[u],
-            unit_c1[u],
-            traj[u, sel],
-            h,
-            r,
-            last_step,
-            circular,
-        )
+        s_first = first_overlap_step(states, valid, track_id, unit_rows[u], unit_c0[u], unit_c1[u], traj[u, sel],
+                                     h, r, last_step, circular)
         for j in range(n_steps):
             overlap[u, j] = 1 if s_first <= msteps[j] else 0
 
