@@ -4,7 +4,8 @@ For refactoring a kernel without slowing it: `kemp_metrics/womd/_kernels.py` (`e
 metrics) and `kemp_data/womd/_wire.py` (the Scenario wire decoder). Each measurement runs in a fresh process
 (a module loaded twice in one process shares numba's and the CPU's state in ways that skew the second),
 the two revisions alternate round by round, and the best of each is reported, with the results' checksums
-(which must agree). One thread each.
+(which must agree). One thread each. The revision's kernel file replaces this checkout's, so its callers must
+call it the same way (a change of a kernel's signature is compared by running --child in each checkout).
 
     python bench/bench_kernel_revisions.py --rev HEAD~1 --rounds 3
 """

@@ -8,6 +8,7 @@ normalized confidences and precision/recall in float32 (WOMD spec §15, §5.3).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from functools import partial
 
 import numba as nb
@@ -402,42 +403,35 @@ def ap_codes(order, is_match, kk, hard, soft):
         found = found or mt
 
 
+# The bundles `evaluate_units` takes (namedtuples: numba resolves their fields when it compiles).
+TrackArrays = namedtuple("TrackArrays", ["states", "valid", "track_id"])
+UnitArrays = namedtuple("UnitArrays", ["rows", "c0", "c1", "traj", "scores", "num_modes"])
+StepRules = namedtuple("StepRules", ["msteps", "lat_thr", "lon_thr", "h", "r", "k_max", "speed_lo", "speed_hi",
+                                     "scale_lo", "scale_hi", "circular"])
+UnitValues = namedtuple("UnitValues", ["min_ade", "ade_mode", "min_fde", "fde_mode", "miss", "match_mode",
+                                       "overlap", "overlap_mode", "hard", "soft", "ap_defined"])
+
+
 @njit_parallel
-def evaluate_units(
-    states,
-    valid,
-    track_id,
-    unit_rows,
-    unit_c0,
-    unit_c1,
-    traj,
-    scores,
-    num_modes,
-    msteps,
-    lat_thr,
-    lon_thr,
-    h,
-    r,
-    k_max,
-    speed_lo,
-    speed_hi,
-    scale_lo,
-    scale_hi,
-    circular,
-    min_ade,
-    ade_mode,
-    min_fde,
-    fde_mode,
-    miss,
-    match_mode,
-    overlap,
-    overlap_mode,
-    hard,
-    soft,
-    ap_defined,
-):
+def evaluate_units(tracks, units, rules, values):
     """Every per-unit value, one unit per parallel iteration: displacement and miss (`displacement_at_step`),
-    the mAP codes (`ap_codes`) at each measurement step, and the overlap of the most confident mode."""
+    the mAP codes (`ap_codes`) at each measurement step, and the overlap of the most confident mode.
+
+    tracks: `TrackArrays` of the pooled ground truth; units: `UnitArrays` (each unit's GT rows, its scenario's
+    row range c0:c1, trajectories, scores, number of modes); rules: `StepRules` (measurement steps, miss
+    thresholds, current index h, step ratio r, modes kept, speed scaling, overlap heading); values: the
+    `UnitValues` arrays, filled here.
+    """
+    states, valid, track_id = tracks.states, tracks.valid, tracks.track_id
+    unit_rows, unit_c0, unit_c1, traj, scores, num_modes = (units.rows, units.c0, units.c1, units.traj,
+                                                            units.scores, units.num_modes)
+    msteps, lat_thr, lon_thr, h, r, k_max = rules.msteps, rules.lat_thr, rules.lon_thr, rules.h, rules.r, rules.k_max
+    speed_lo, speed_hi, scale_lo, scale_hi, circular = (rules.speed_lo, rules.speed_hi, rules.scale_lo,
+                                                        rules.scale_hi, rules.circular)
+    min_ade, ade_mode, min_fde, fde_mode, miss, match_mode = (values.min_ade, values.ade_mode, values.min_fde,
+                                                              values.fde_mode, values.miss, values.match_mode)
+    overlap, overlap_mode, hard, soft, ap_defined = (values.overlap, values.overlap_mode, values.hard, values.soft,
+                                                     values.ap_defined)
     n_units = unit_rows.shape[0]
     n_steps = msteps.shape[0]
     last_step = 0
