@@ -9,8 +9,7 @@ from pathlib import Path
 from kemp_data.av2.adapter import Av2FormatError, TargetMode, parse_scenario_parquet, scene_from_scenario
 from kemp_data.av2.map_json import Av2MapError, find_map_json, read_map_json
 from kemp_data.io.fs import InputPath
-from kemp_data.io.stats import ReadStats
-from kemp_data.io.tfrecord import Span
+from kemp_data.io.stats import ReadStats, Span
 from kemp_data.scene import Scene
 
 # A scenario folder holds its parquet; a split folder holds scenario folders.

@@ -1,14 +1,16 @@
-"""What a reader saw of one input file: records read and skipped (where and why), bytes, CRC, format.
+"""What a reader saw of one input file (`ReadStats`: records read and skipped, where and why, bytes, CRC,
+format), and which part of it a shard holds (`Span`).
 
-Every adapter's reader fills one (TFRecord files, AV1 CSVs, AV2 parquet files); the conversion records it in
-the done-files and the manifest.
+Every adapter's reader fills a ReadStats (TFRecord files, AV1 CSVs, AV2 parquet files); the conversion records
+it in the done-files and the manifest. Readers that can cut a file into record spans (WOMD's TFRecords) take
+a Span; the others are given none.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["ReadStats"]
+__all__ = ["ReadStats", "Span"]
 
 
 @dataclass
@@ -24,3 +26,14 @@ class ReadStats:
         """Count a skipped record (or, offset None, a skipped whole file) and say where and why."""
         self.skipped += 1
         self.skips.append((offset, reason))
+
+
+@dataclass(frozen=True)
+class Span:
+    """Bytes [start, end) of a file that begin and end at record boundaries; `first_record` is the index of
+    the record at `start`, `records` how many the span holds."""
+
+    start: int
+    end: int
+    first_record: int
+    records: int

@@ -19,7 +19,7 @@ import google_crc32c
 from kemp_data.io.atomic import atomic_path
 from kemp_data.io.crc import crc32c_combine
 from kemp_data.io.fs import as_input, input_size, open_input
-from kemp_data.io.stats import ReadStats
+from kemp_data.io.stats import ReadStats, Span
 
 _HEADER = struct.Struct("<QI")
 _FOOTER = struct.Struct("<I")
@@ -57,17 +57,6 @@ class Record:
     index: int  # position of the record among the records read from this file
     offset: int  # byte offset of the record's header in the file
     payload: bytes
-
-
-@dataclass(frozen=True)
-class Span:
-    """Bytes [start, end) of a TFRecord file that begin and end at record boundaries; `first_record` is the
-    index of the record at `start`, `records` how many the span holds."""
-
-    start: int
-    end: int
-    first_record: int
-    records: int
 
 
 class _ChecksumStream:
