@@ -57,8 +57,7 @@ class Av1Reader:
             seq = parse_sequence_csv(path)
         except Av1FormatError as exc:
             if self.skip_corrupt:
-                stats.skip(None, str(exc).removeprefix(f"{path}: "))
-                stats.bytes_read = path.stat().st_size
+                stats.skip_file(path, exc)
                 return
             raise
         stats.crc32c, stats.bytes_read = seq.crc32c, seq.num_bytes

@@ -38,8 +38,7 @@ class Av2Reader:
             scene = scene_from_scenario(sc, mf, targets=self.targets)
         except (Av2FormatError, Av2MapError, ValueError) as exc:
             if self.skip_corrupt:
-                stats.skip(None, str(exc).removeprefix(f"{path}: "))
-                stats.bytes_read = path.stat().st_size
+                stats.skip_file(path, exc)
                 return
             if isinstance(exc, Av2FormatError | Av2MapError):
                 raise

@@ -8,6 +8,7 @@ a Span; the others are given none.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 __all__ = ["ReadStats", "Span"]
@@ -26,6 +27,12 @@ class ReadStats:
         """Count a skipped record (or, offset None, a skipped whole file) and say where and why."""
         self.skipped += 1
         self.skips.append((offset, reason))
+
+    def skip_file(self, path: str | os.PathLike[str], error: Exception) -> None:
+        """Count a whole file skipped (a reader of one scene per file, with skip_corrupt): why, without the path
+        the error's message starts with, and the file's size as the bytes read."""
+        self.skip(None, str(error).removeprefix(f"{path}: "))
+        self.bytes_read = os.path.getsize(path)
 
 
 @dataclass(frozen=True)
