@@ -6,6 +6,7 @@ behind a platform guard), and tests that import helpers (tests/_support), never 
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -36,7 +37,8 @@ def test_layers_hold():
 @pytest.mark.slow  # a minute on 2 cores
 def test_types_check():
     """mypy over the library packages ([tool.mypy] in pyproject.toml)."""
-    run = subprocess.run([_tool("mypy"), "--no-incremental"], cwd=REPO, capture_output=True, text=True)
+    run = subprocess.run([_tool("mypy"), "--no-incremental", "--cache-dir", os.devnull], cwd=REPO,  # no cache left
+                         capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
 
 

@@ -37,9 +37,7 @@ def test_terminate_stops_running_tasks():
     while len(pool.pids()) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
     pids = pool.pids()
-    t0 = time.monotonic()
-    pool.close(abort=True)
-    assert time.monotonic() - t0 < 30  # not the 60 s of the tasks
+    pool.close(abort=True)  # without the terminate, this would wait for the tasks and their results would come
     for f in futures:
         with pytest.raises(Exception):  # noqa: B017 - BrokenProcessPool or CancelledError, either way not a result
             f.result(timeout=5)
