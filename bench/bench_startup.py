@@ -39,7 +39,8 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from _revs import CHECK_TREE, REPO, revision_trees, tree_env
+
 FIXTURES = REPO / "fixtures" / "womd"
 BIN = Path(sys.executable).parent
 
@@ -107,27 +108,17 @@ def breakdown(work: Path, shards: Path, preds: Path, env: dict[str, str], rounds
 
 def compare_rev(rev: str, rounds: int) -> None:
     """kemp-preprocess of the fixtures, cold and warm, this checkout against `rev`, interleaved."""
-    # Each tree's own code: run from inside it (python -c puts the working folder first on sys.path, before
-    # the editable install's finder), and check that it is the one imported.
-    code = ("import sys, kemp_data; assert kemp_data.__file__.startswith(sys.argv[1]), kemp_data.__file__; "
-            "from kemp_cli.preprocess import main; main(sys.argv[2:])")
-    with tempfile.TemporaryDirectory(prefix="kemp-startup-rev-") as tmp:
-        work = Path(tmp)
-        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "-q", "--detach", str(work / "rev"), rev],
-                       check=True)
-        try:
-            trees = {"this checkout": REPO, rev: work / "rev"}
-            rows: dict[str, list[float]] = {f"{name}, {state}": [] for name in trees for state in ("cold", "warm")}
-            for r in range(rounds):
-                for name, tree in trees.items():
-                    env = {**os.environ, "PYTHONPATH": str(tree), "NUMBA_CACHE_DIR": str(work / f"cache-{r}-{name}")}
-                    for state in ("cold", "warm"):
-                        out = work / f"out-{r}-{state}-{len(rows)}-{name.replace(' ', '_')}"
-                        rows[f"{name}, {state}"].append(_timed(
-                            [sys.executable, "-c", code, str(tree), "womd", str(tree / "fixtures" / "womd"),
-                             "--out", str(out), "-q"], env, cwd=tree))
-        finally:
-            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(work / "rev")], check=False)
+    code = CHECK_TREE + "from kemp_cli.preprocess import main; main(sys.argv[2:])"
+    with revision_trees(rev, "kemp-startup-rev-") as (work, trees):
+        rows: dict[str, list[float]] = {f"{name}, {state}": [] for name in trees for state in ("cold", "warm")}
+        for r in range(rounds):
+            for name, tree in trees.items():
+                env = tree_env(tree, NUMBA_CACHE_DIR=str(work / f"cache-{r}-{name}"))
+                for state in ("cold", "warm"):
+                    out = work / f"out-{r}-{state}-{len(rows)}-{name.replace(' ', '_')}"
+                    rows[f"{name}, {state}"].append(_timed(
+                        [sys.executable, "-c", code, str(tree), "womd", str(tree / "fixtures" / "womd"),
+                         "--out", str(out), "-q"], env, cwd=tree))
     print(f"kemp-preprocess womd of the fixtures, {rounds} rounds interleaved; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
     print(f"| {'tree, numba cache':<48} | median s | range s |")
