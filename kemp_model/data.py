@@ -6,6 +6,11 @@
   by two workers. With `shuffle`, the shard order is permuted every epoch and samples are mixed across
   shards by the buffer; everything is seeded by (seed, epoch, worker), so an epoch's order is a pure
   function of them (and of the number of workers).
+- No per-sample Python: the buffer and the batches move whole columns of a record batch at a time
+  (`ShuffleBuffer`), in the order of the classic per-sample shuffle buffer.
+- Every shard file's size and CRC-32C are checked on its first read in the process (kemp_data's reader,
+  verify="crc"); a later epoch checks the CRC again only if the file is not the one checked (device, inode,
+  size or modification time differ), else its size.
 - The horizons (history H, future T) come from the shard manifests, so WOMD (11/80), Argoverse 1 (20/30)
   and Argoverse 2 (50/60) shards all work; all folders of one dataset must agree.
 
@@ -30,7 +35,8 @@ from kemp_data.shards.reader import iter_batches, read_manifest
 from kemp_data.shards.schema import SCHEMA_VERSION
 from kemp_model.model import INPUT_COLUMNS
 
-__all__ = ["META_COLUMNS", "TARGET_COLUMNS", "ShardDataset", "ShardInfo", "make_loader", "read_shard_info"]
+__all__ = ["META_COLUMNS", "TARGET_COLUMNS", "ShardDataset", "ShardInfo", "ShuffleBuffer", "make_loader",
+           "read_shard_info"]
 
 TARGET_COLUMNS = ("fut_xy", "fut_valid")
 # Carried through as numpy arrays for writing predictions (world frame, ids).
@@ -105,9 +111,16 @@ class ShardDataset(IterableDataset):
         self.min_travel_m = float(min_travel_m)
         self.columns = [*INPUT_COLUMNS, *(TARGET_COLUMNS if targets else ()), *(META_COLUMNS if meta else ())]
         self.epoch = 0
+        self._files = {(folder, i): Path(folder) / entry["file"]
+                       for folder in self.folders for i, entry in enumerate(read_manifest(folder)["shards"])}
+        self._verified: dict[tuple[str, int], tuple[int, ...]] = {}  # shard -> identity when its CRC was checked
+        self._buffer_store: dict[str, np.ndarray] = {}
         # With persistent loader workers (make_loader(..., persistent=True)): the epoch in shared memory, so
         # that set_epoch in the main process reaches the workers' copies of the dataset.
         self._shared_epoch: Any = None
+
+    def __getstate__(self) -> dict[str, Any]:  # what a spawned loader worker gets: no buffer, nothing verified
+        return {**self.__dict__, "_buffer_store": {}, "_verified": {}}
 
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch whose order the next iterator yields (call before creating the iterator)."""
@@ -128,56 +141,167 @@ class ShardDataset(IterableDataset):
         return shards[worker::workers], worker
 
     def _chunks(self, shards: list[tuple[str, int]]) -> Iterator[dict[str, np.ndarray]]:
+        """The record batches of the shards in order, cut to the nearest neighbours / segments, and filtered
+        by travel; the cut columns are views until the batch or the buffer copies them."""
         for folder, index in shards:
-            for chunk in iter_batches(folder, READ_ROWS, self.columns, shards=[index]):
+            # Each file's CRC-32C is checked on its first read in this process and again whenever the file is
+            # another one since (device, inode, size or modification time changed); the later epochs check
+            # its size (as iter_batches' verify="size").
+            identity = _file_identity(self._files[(folder, index)])
+            verify = "size" if self._verified.get((folder, index)) == identity else "crc"
+            for chunk in iter_batches(folder, READ_ROWS, self.columns, shards=[index], verify=verify):
                 for name, limit in (("nbr_", self.max_neighbors), ("map_", self.max_map_segments)):
                     if limit is not None:
                         for col in chunk:
                             if col.startswith(name):
                                 chunk[col] = chunk[col][:, :limit]
+                if self.min_travel_m > 0:
+                    keep = np.flatnonzero(travel(chunk) >= self.min_travel_m)
+                    if len(keep) < len(chunk["hist_xy"]):
+                        chunk = {col: values[keep] for col, values in chunk.items()}
                 yield chunk
-
-    def _samples(self, shards: list[tuple[str, int]], rng: np.random.Generator | None,
-                 ) -> Iterator[dict[str, np.ndarray]]:
-        """Samples in stream order, mixed through the shuffle buffer when rng is given. Buffered samples are
-        copies, so a record batch is freed as soon as it is read, whatever stays in the buffer."""
-        buffer: list[dict[str, np.ndarray]] = []
-        for chunk in self._chunks(shards):
-            rows: Sequence[int] = range(len(chunk["hist_xy"]))
-            if self.min_travel_m > 0:
-                rows = np.flatnonzero(travel(chunk) >= self.min_travel_m).tolist()
-            for r in rows:
-                sample = {col: chunk[col][r].copy() if chunk[col].ndim > 1 else chunk[col][r] for col in self.columns}
-                if rng is None:
-                    yield sample
-                elif len(buffer) < self.buffer_size:
-                    buffer.append(sample)
-                else:
-                    j = int(rng.integers(self.buffer_size))
-                    yield buffer[j]
-                    buffer[j] = sample
-        if rng is not None:
-            for j in rng.permutation(len(buffer)):
-                yield buffer[j]
-
-    def _collate(self, items: list[dict[str, np.ndarray]]) -> dict:
-        out: dict = {}
-        for col in self.columns:
-            values = np.stack([item[col] for item in items])
-            out[col] = values if col in META_COLUMNS else torch.from_numpy(values)
-        return out
+            if identity is not None:
+                self._verified[(folder, index)] = identity
 
     def __iter__(self) -> Iterator[dict]:
         shards, worker = self._my_shards()
-        rng = np.random.default_rng([self.seed, self._current_epoch(), worker, 1]) if self.shuffle else None
-        items: list[dict[str, np.ndarray]] = []
-        for item in self._samples(shards, rng):
-            items.append(item)
-            if len(items) == self.batch_size:
-                yield self._collate(items)
-                items = []
-        if items:
-            yield self._collate(items)
+        batches = _Batcher(self.batch_size, self.columns)
+        if not self.shuffle:
+            for chunk in self._chunks(shards):
+                yield from batches.add(chunk)
+        else:
+            rng = np.random.default_rng([self.seed, self._current_epoch(), worker, 1])
+            # The buffer's memory is kept for the next epoch (allocating and first touching it anew costs as
+            # much as moving the samples through it), taken while in use so that two iterators never share it.
+            buffer = ShuffleBuffer(self.buffer_size, rng, self._buffer_store)
+            self._buffer_store = {}
+            for chunk in self._chunks(shards):
+                yield from batches.add(buffer.exchange(chunk))
+            rest = buffer.drain()  # copies: nothing handed out refers to the buffer's memory
+            self._buffer_store = buffer.store
+            yield from batches.add(rest)
+        yield from batches.rest()
+
+
+def _file_identity(path: Path) -> tuple[int, ...] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None  # the reader says what is wrong with it
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+class ShuffleBuffer:
+    """A seeded shuffle buffer of `capacity` samples that moves whole columns, never one sample at a time.
+
+    The order is that of the classic per-sample buffer: the first `capacity` samples fill it; each later
+    sample swaps with slot j = rng.integers(capacity) (the sample there leaves, the new one stays); at the end
+    the buffer leaves in the order rng.permutation(filled). `exchange` plays a record batch's swaps at once:
+    a sample leaving from a slot that an earlier row of the same batch filled is that row, otherwise the
+    stored one; each slot then keeps the last row put in it. Tested against the per-sample loop.
+    """
+
+    def __init__(self, capacity: int, rng: np.random.Generator, store: dict[str, np.ndarray] | None = None) -> None:
+        """store: the `store` of an earlier buffer of the same capacity, to reuse its memory (its contents are
+        not looked at; it is replaced if its columns differ)."""
+        self.capacity, self.rng = capacity, rng
+        self.filled = 0
+        self.store: dict[str, np.ndarray] = store or {}
+
+    def exchange(self, chunk: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Put the chunk's samples in; return those that leave (in order, fresh contiguous arrays)."""
+        n = len(next(iter(chunk.values()))) if chunk else 0
+        if n and not self.filled and not self._fits(chunk):
+            self.store = {col: np.empty((self.capacity, *v.shape[1:]), v.dtype) for col, v in chunk.items()}
+        fill = min(n, self.capacity - self.filled)
+        if fill:
+            for col, values in chunk.items():
+                self.store[col][self.filled : self.filled + fill] = values[:fill]
+            self.filled += fill
+        m = n - fill
+        if m == 0:
+            return {col: values[:0].copy() for col, values in chunk.items()}
+        slots = self.rng.integers(self.capacity, size=m)  # the same draws as m calls of rng.integers(capacity)
+        rows = np.arange(fill, n)
+        order = np.lexsort((rows, slots))  # by slot, then by arrival
+        s, r = slots[order], rows[order]
+        first = np.ones(m, bool)
+        first[1:] = s[1:] != s[:-1]
+        last = np.ones(m, bool)
+        last[:-1] = first[1:]
+        # What leaves at the arrival of each row: the stored sample of its slot if no earlier row of this
+        # chunk took that slot, else the row that did.
+        from_store = np.empty(m, bool)
+        source = np.empty(m, np.int64)
+        from_store[order] = first
+        source[order] = np.where(first, s, np.roll(r, 1))
+        stored, fresh = np.flatnonzero(from_store), np.flatnonzero(~from_store)
+        out: dict[str, np.ndarray] = {}
+        for col, values in chunk.items():
+            store = self.store[col]
+            leaving = np.empty((m, *store.shape[1:]), store.dtype)
+            leaving[stored] = store[source[stored]]
+            leaving[fresh] = values[source[fresh]]
+            store[s[last]] = values[r[last]]
+            out[col] = leaving
+        return out
+
+    def _fits(self, chunk: dict[str, np.ndarray]) -> bool:
+        return self.store.keys() == chunk.keys() and all(
+            len(store) == self.capacity and store.shape[1:] == chunk[col].shape[1:] and store.dtype == chunk[col].dtype
+            for col, store in self.store.items())
+
+    def drain(self) -> dict[str, np.ndarray]:
+        """The samples still held, in a seeded random order; the buffer is empty after."""
+        order = self.rng.permutation(self.filled)
+        out = {col: store[order] for col, store in self.store.items()}
+        self.filled = 0
+        return out
+
+
+class _Batcher:
+    """Cuts a stream of column chunks into batches of `size` rows (dicts of tensors; META_COLUMNS stay numpy
+    arrays), copying rows only where a batch spans two chunks or a column is a strided or read-only view."""
+
+    def __init__(self, size: int, columns: Sequence[str]) -> None:
+        self.size, self.columns = size, list(columns)
+        self.pending: list[dict[str, np.ndarray]] = []
+        self.rows = 0
+
+    def _batch(self, parts: list[dict[str, np.ndarray]]) -> dict:
+        out: dict = {}
+        for col in self.columns:
+            if len(parts) > 1:
+                values = np.concatenate([p[col] for p in parts])
+            else:  # a batch of one chunk: its rows as they are, unless strided or read-only (Arrow's buffers)
+                values = parts[0][col]
+                if not (values.flags.c_contiguous and values.flags.writeable):
+                    values = values.copy()
+            out[col] = values if col in META_COLUMNS else torch.from_numpy(values)
+        return out
+
+    def add(self, chunk: dict[str, np.ndarray]) -> Iterator[dict]:
+        n = len(chunk[self.columns[0]]) if chunk else 0
+        start = 0
+        if self.pending and n:
+            take = min(n, self.size - self.rows)
+            self.pending.append({col: chunk[col][:take] for col in self.columns})
+            self.rows += take
+            start = take
+            if self.rows < self.size:
+                return
+            yield self._batch(self.pending)
+            self.pending, self.rows = [], 0
+        while n - start >= self.size:
+            yield self._batch([{col: chunk[col][start : start + self.size] for col in self.columns}])
+            start += self.size
+        if start < n:
+            self.pending, self.rows = [{col: chunk[col][start:] for col in self.columns}], n - start
+
+    def rest(self) -> Iterator[dict]:
+        if self.pending:
+            yield self._batch(self.pending)
+            self.pending, self.rows = [], 0
 
 
 def travel(chunk: dict[str, np.ndarray]) -> np.ndarray:

@@ -45,3 +45,13 @@ def test_bench_kth_smallest(tmp_path: Path) -> None:
     out = run_bench("bench_kth_smallest.py", "--rounds", "1", "--json", str(tmp_path / "k.json"))
     assert "| `kth_smallest` |" in out and "| `np.partition` |" in out
     assert set(json.loads((tmp_path / "k.json").read_text())) == {"kth_smallest", "np.partition"}
+
+
+@pytest.mark.slow  # ~30 child processes, each importing torch
+def test_bench_loader(tmp_path: Path) -> None:
+    out = run_bench("bench_loader.py", "--workdir", str(tmp_path), "--scenarios", "4", "--targets", "2",
+                    "--epochs", "1", "--rounds", "1", "--json", str(tmp_path / "d.json"))
+    assert "| arrow | model | cold |" in out and "| + shuffle buffer: a first epoch |" in out
+    report = json.loads((tmp_path / "d.json").read_text())
+    assert report["samples_per_epoch"] == 8 and len(report["rows"]) == 12
+    assert all(row["this checkout"]["per_cpu_s"] > 0 for row in report["rows"])

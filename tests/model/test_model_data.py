@@ -162,3 +162,121 @@ def test_iter_batches_reads_chosen_shards(womd_shards: Path, all_keys: list) -> 
     assert read([]) == []
     with pytest.raises(ShardError, match="no shard 2 .*has 2"):
         read([2])
+
+
+def per_sample_shuffle(chunks: list[dict[str, np.ndarray]], capacity: int, rng: np.random.Generator) -> list[dict]:
+    """The classic shuffle buffer, one sample at a time (the loop ShuffleBuffer plays a record batch at once)."""
+    buffer: list[dict] = []
+    out = []
+    for chunk in chunks:
+        for r in range(len(chunk["x"])):
+            sample = {k: v[r].copy() if v.ndim > 1 else v[r] for k, v in chunk.items()}
+            if len(buffer) < capacity:
+                buffer.append(sample)
+            else:
+                j = int(rng.integers(capacity))
+                out.append(buffer[j])
+                buffer[j] = sample
+    out += [buffer[j] for j in rng.permutation(len(buffer))]
+    return out
+
+
+@pytest.mark.parametrize("capacity", [1, 2, 7, 64, 500])
+def test_shuffle_buffer_moves_columns_in_the_per_sample_order(capacity: int) -> None:
+    """Chunks of 0 to 40 rows, many slots drawn twice within one chunk; every column, strings included."""
+    from kemp_model.data import ShuffleBuffer
+
+    make = np.random.default_rng(capacity)
+    chunks, start = [], 0
+    for n in make.integers(0, 41, size=25):
+        ids = np.arange(start, start + n)
+        chunks.append({"x": ids, "xy": np.stack([ids, -ids], axis=1).astype(np.float32)[:, None, :].repeat(3, 1),
+                       "name": np.array([f"s{i}" for i in ids], dtype=object)})
+        start += n
+    want = per_sample_shuffle(chunks, capacity, np.random.default_rng([5, capacity]))
+    buffer = ShuffleBuffer(capacity, np.random.default_rng([5, capacity]))
+    parts = [buffer.exchange(c) for c in chunks] + [buffer.drain()]
+    got = {k: np.concatenate([p[k] for p in parts if k in p]) for k in ("x", "xy", "name")}
+    assert got["x"].tolist() == [s["x"] for s in want] and sorted(got["x"]) == list(range(start))
+    assert np.array_equal(got["xy"], np.stack([s["xy"] for s in want]))
+    assert got["name"].tolist() == [s["name"] for s in want]
+    assert buffer.filled == 0 and len(buffer.drain()["x"]) == 0  # emptied by the drain
+
+
+@pytest.mark.parametrize(("batch_size", "buffer_size", "min_travel_m"), [(1, 1, 0.0), (4, 6, 0.0), (5, 1000, 0.0),
+                                                                         (3, 5, 2.0)])
+def test_batches_are_the_per_sample_loops(womd_shards: Path, batch_size: int, buffer_size: int,
+                                          min_travel_m: float) -> None:
+    """Whole epochs against the per-sample loop over the same record batches: the same samples in the same
+    batches, every column; tensors contiguous and writable (Arrow's read-only buffers are never handed out)."""
+    from kemp_model.data import travel
+
+    ds = ShardDataset([womd_shards], batch_size, shuffle=True, seed=2, buffer_size=buffer_size, meta=True,
+                      max_neighbors=5, max_map_segments=9, min_travel_m=min_travel_m)
+    got = epoch(ds, 3)
+    ds.set_epoch(3)
+    shards, _ = ds._my_shards()
+    chunks = []
+    for chunk in ShardDataset._chunks(ShardDataset([womd_shards], 1, meta=True, max_neighbors=5,
+                                                   max_map_segments=9), shards):
+        keep = travel(chunk) >= min_travel_m
+        chunks.append({"x": np.arange(keep.sum()), **{k: v[keep] for k, v in chunk.items()}})
+    want = per_sample_shuffle(chunks, buffer_size, np.random.default_rng([2, 3, 0, 1]))
+    assert [len(b["track_id"]) for b in got] == [len(want[i : i + batch_size]) for i in range(0, len(want), batch_size)]
+    assert sum(len(b["track_id"]) for b in got) == len(want) > 0
+    for i, b in enumerate(got):
+        rows = want[i * batch_size : (i + 1) * batch_size]
+        for k, v in b.items():
+            stacked = np.stack([r[k] for r in rows])
+            if isinstance(v, torch.Tensor):
+                assert v.is_contiguous() and v.numpy().flags.writeable, k
+                assert np.array_equal(v.numpy(), stacked), k
+            else:
+                assert np.array_equal(v, stacked), k
+
+
+def test_each_file_is_crc_checked_once_per_process_unless_it_changes(tmp_path: Path, womd_fixture_files: list[Path],
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first epoch checks every file's CRC-32C, the next ones only their size, until a file is another one:
+    damaged in place (a new modification time) it is named in the next epoch, never read as other numbers."""
+    import os
+
+    import kemp_data.shards.manifest as manifest
+    from kemp_data.shards.reader import ShardError
+
+    folder = tmp_path / "arrow"
+    convert_womd(womd_fixture_files, folder, options=ConversionOptions(fmt="arrow"))
+    checked: list[str] = []
+    real = manifest.crc32c_file
+    monkeypatch.setattr(manifest, "crc32c_file", lambda path: checked.append(Path(path).name) or real(path))
+    ds = ShardDataset([folder], 4, shuffle=True, meta=True)
+    first = keys(epoch(ds, 0))
+    assert sorted(checked) == sorted(p.name for p in (folder / "samples").iterdir()) and len(checked) == 2
+    assert sorted(keys(epoch(ds, 1))) == sorted(first) and len(checked) == 2  # sizes only
+    victim = sorted((folder / "samples").iterdir())[0]
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    stat = victim.stat()
+    victim.write_bytes(bytes(data))
+    os.utime(victim, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000))
+    with pytest.raises(ShardError, match=f"{victim.name}: damaged: CRC-32C"):
+        epoch(ds, 2)
+
+
+def test_epochs_and_iterators_at_once_do_not_share_a_buffer(womd_shards: Path) -> None:
+    """The shuffle buffer's memory is reused from epoch to epoch, never by two iterators at once; a pickled
+    dataset (a spawned worker's copy) carries none of it."""
+    import pickle
+
+    ds = ShardDataset([womd_shards], 3, shuffle=True, seed=4, buffer_size=5, meta=True)
+    alone = [keys(epoch(ds, e)) for e in (0, 1)]
+    assert [keys(epoch(ds, e)) for e in (0, 1)] == alone  # a reused buffer gives the same epochs
+    ds.set_epoch(0)
+    a, b = iter(ds), iter(ds)
+    together = [(next(a), next(b)) for _ in range(3)]
+    assert [k for x, _ in together for k in keys([x])] == alone[0][:9]
+    assert [k for _, y in together for k in keys([y])] == alone[0][:9]
+    list(a), list(b)
+    assert "hist_xy" in ds._buffer_store and ds._verified  # kept for the next epoch
+    copy = pickle.loads(pickle.dumps(ds))
+    assert copy._buffer_store == {} and copy._verified == {} and keys(epoch(copy, 1)) == alone[1]
