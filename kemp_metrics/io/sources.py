@@ -8,8 +8,11 @@ paths with `expand_sources` and builds its own source type.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import importlib
 import os
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal, Protocol, TypeVar
@@ -73,10 +76,21 @@ def default_workers(raw_files: Sequence[Path]) -> int:
     return max(1, min(os.cpu_count() or 1, len(raw_files)))
 
 
+def _exit_now() -> None:
+    """A worker's last step once the pool is closed (its results are already sent): flush its output and end
+    the process without the interpreter's teardown of numba, LLVM and Arrow, which the caller closing the
+    pool would wait for (docs/benchmarks.md#scoring-kemp-score)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(0)
+
+
 def _init_worker(preload: Sequence[str]) -> None:
     numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
     for name in preload:  # what every task needs, imported while the caller is still busy
         importlib.import_module(name)
+    atexit.register(_exit_now)  # registered last, so it runs first at exit
 
 
 def worker_processes(workers: int, preload: Sequence[str] = ()) -> WorkerProcesses:

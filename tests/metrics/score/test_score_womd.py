@@ -162,3 +162,29 @@ def test_raw_files_and_a_shard_folder_mixed_with_worker_processes(synthetic_raw,
     assert in_process.num_ground_truth_scenarios == 11
     np.testing.assert_array_equal(in_process.difficulty, with_workers.difficulty)
     assert_dicts_close(in_process.to_dict(), oracle(tracks, rows).to_dict())
+
+
+WORKER_OUTPUT = """
+import multiprocessing
+from kemp_metrics.io.sources import worker_processes
+
+if __name__ == "__main__":
+    with worker_processes(2) as pool:
+        futures = [pool.submit(print, f"worker line {i}") for i in range(4)]
+        assert [f.result() for f in futures] == [None] * 4
+    print("still running:", len(multiprocessing.active_children()), flush=True)
+"""
+
+
+def test_worker_processes_end_without_teardown_but_keep_their_output(tmp_path):
+    """A worker ends with os._exit once its pool is closed (no interpreter teardown to wait for): what it
+    printed into a block-buffered pipe is not lost, and every worker has exited when close returns."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "workers.py"
+    script.write_text(WORKER_OUTPUT)
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert sorted(lines[:-1]) == [f"worker line {i}" for i in range(4)] and lines[-1] == "still running: 0"
