@@ -31,6 +31,10 @@ from kemp_data.jit import njit
 S_ID_POS, S_ID_LEN, S_CUR, S_SDC, S_HAS_CUR, S_HAS_SDC = range(6)
 
 _WT_VARINT, _WT_I64, _WT_LEN, _WT_I32 = 0, 1, 2, 5
+# The row argument that means "no room: check the bytes only". A numpy integer, like the np.int64(...) around
+# the counter indices below: numba types a Python int constant as a literal (Literal[int](-1)) and compiles the
+# callee once more for it (each extra compile: ~0.1-0.4 s of a cold start).
+_NO_ROW = np.int64(-1)
 
 
 class _Scratch(NamedTuple):
@@ -259,7 +263,7 @@ def _state_run(buf, p, e, row0, st_f64, st_f32, st_valid, scr):
             s3, e3 = _len(buf, p, e)
         r = row0 + k
         if r >= st_f64.shape[0]:
-            _object_state(buf, s3, e3, -1, st_f64, st_f32, st_valid, scr)  # no room: check the bytes only
+            _object_state(buf, s3, e3, _NO_ROW, st_f64, st_f32, st_valid, scr)  # no room: check the bytes only
         elif e3 - s3 == 59 and _state_layout(buf, s3):
             # fast path, kept in this loop (numba inlining of the general decoder is slower than a call)
             for j in range(3):
@@ -299,7 +303,7 @@ def _point_run(buf, q, e, tag, row0, pts, scr):
             s4, e4 = _len(buf, q, e)
         r = row0 + k
         if r >= pts.shape[0]:
-            _map_point(buf, s4, e4, pts, -1, scr)  # no room: check the bytes only
+            _map_point(buf, s4, e4, pts, _NO_ROW, scr)  # no room: check the bytes only
         elif e4 - s4 == 27 and (buf[s4] == 0x09) & (buf[s4 + 9] == 0x11) & (buf[s4 + 18] == 0x19):
             # fast path: x, y, z present once each, in field order (how WOMD files are written)
             pts[r, 0] = _ld_f64(buf, s4 + 1)
@@ -325,7 +329,7 @@ def _decode(buf, scr, skip_map, cnt, sc,
             map_num_stop_lanes, map_points, entry_lanes, exit_lanes, stop_sign_lanes,
             dyn_num_lane_states, lane_state_lane, lane_state_state, lane_state_stop_point):
     end = len(buf)
-    pos = 0
+    pos = np.int64(0)  # not the literal 0: numba would compile _tag for it as well
     while pos < end:
         tag, pos = _tag(buf, pos, end)
         fn, wt = tag >> 3, tag & 7
@@ -376,7 +380,7 @@ def _decode(buf, scr, skip_map, cnt, sc,
             pos = e
         elif fn == 4:  # objects_of_interest (int32, packed or not)
             if wt == _WT_VARINT or wt == _WT_LEN:
-                pos, _ = _int64s(buf, pos, end, wt, cnt, N_OBJECTS_OF_INTEREST, objects_of_interest)
+                pos, _ = _int64s(buf, pos, end, wt, cnt, np.int64(N_OBJECTS_OF_INTEREST), objects_of_interest)
             else:
                 pos = _skip(buf, pos, end, wt)
         elif fn == 5 and wt == _WT_LEN:  # scenario_id
@@ -466,7 +470,7 @@ def _decode(buf, scr, skip_map, cnt, sc,
                                 lane_state_state[r] = np.int32(v)
                         elif f3 == 3 and w3 == _WT_LEN:
                             s4, e4 = _len(buf, q, e3)
-                            _map_point(buf, s4, e4, lane_state_stop_point, r if fill else -1, scr)
+                            _map_point(buf, s4, e4, lane_state_stop_point, r if fill else _NO_ROW, scr)
                             q = e4
                         else:
                             q = _skip(buf, q, e3, w3)
@@ -527,11 +531,11 @@ def _decode(buf, scr, skip_map, cnt, sc,
                         q, k = _point_run(buf, q, e3, tg3, cnt[N_MAP_POINTS], map_points, scr)
                         cnt[N_MAP_POINTS] += k
                     elif kind == 3 and f3 == 9 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, cnt, N_ENTRY_LANES, entry_lanes)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, np.int64(N_ENTRY_LANES), entry_lanes)
                     elif kind == 3 and f3 == 10 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, cnt, N_EXIT_LANES, exit_lanes)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, np.int64(N_EXIT_LANES), exit_lanes)
                     elif kind == 7 and f3 == 1 and (w3 == _WT_VARINT or w3 == _WT_LEN):
-                        q, _ = _int64s(buf, q, e3, w3, cnt, N_STOP_SIGN_LANES, stop_sign_lanes)
+                        q, _ = _int64s(buf, q, e3, w3, cnt, np.int64(N_STOP_SIGN_LANES), stop_sign_lanes)
                     elif kind == 7 and f3 == 2 and w3 == _WT_LEN:
                         s4, e4 = _len(buf, q, e3)
                         if single_pt < 0:
@@ -541,7 +545,8 @@ def _decode(buf, scr, skip_map, cnt, sc,
                                 map_points[single_pt, 1] = 0.0
                                 map_points[single_pt, 2] = 0.0
                             cnt[N_MAP_POINTS] += 1
-                        _map_point(buf, s4, e4, map_points, single_pt if single_pt < map_points.shape[0] else -1, scr)
+                        row = single_pt if single_pt < map_points.shape[0] else _NO_ROW
+                        _map_point(buf, s4, e4, map_points, row, scr)
                         q = e4
                     else:
                         q = _skip(buf, q, e3, w3)

@@ -434,7 +434,7 @@ def evaluate_units(tracks, units, rules, values):
                                                      values.ap_defined)
     n_units = unit_rows.shape[0]
     n_steps = msteps.shape[0]
-    last_step = 0
+    last_step = np.int64(0)  # not the literal 0: numba would compile first_overlap_step for it as well
     for j in range(n_steps):
         last_step = max(last_step, msteps[j])
     for u in nb.prange(n_units):
