@@ -21,9 +21,10 @@ one-time set-up of its compilation target, which loads its implementation module
 command itself (the other kernels' cache loads, pyarrow's first table, which imports pandas to ask whether its
 input is a pandas object, and the work). And the modules imported in all, by package, and the kernels loaded.
 
-With --rev, only `kemp-preprocess womd` of the fixtures, cold and warm, for this checkout and for the git
-revision REV (a temporary worktree), both run as `python -c` with the checkout first on PYTHONPATH, the two
-alternating round by round so that the machine's drift hits both alike.
+With --rev, only `kemp-preprocess womd` of the fixtures and `kemp-score` of them (the raw files as ground
+truth), cold and warm, for this checkout and for the git revision REV (a temporary worktree), each run as
+`python -c` from inside its tree, the two alternating round by round so that the machine's drift hits both
+alike.
 """
 
 from __future__ import annotations
@@ -107,21 +108,32 @@ def breakdown(work: Path, shards: Path, preds: Path, env: dict[str, str], rounds
 
 
 def compare_rev(rev: str, rounds: int) -> None:
-    """kemp-preprocess of the fixtures, cold and warm, this checkout against `rev`, interleaved."""
-    code = CHECK_TREE + "from kemp_cli.preprocess import main; main(sys.argv[2:])"
+    """kemp-preprocess and kemp-score (raw ground truth) of the fixtures, cold and warm, this checkout against
+    `rev`, interleaved."""
+    code = CHECK_TREE + "import importlib; importlib.import_module(sys.argv[2]).main(sys.argv[3:])"
     with revision_trees(rev, "kemp-startup-rev-") as (work, trees):
-        rows: dict[str, list[float]] = {f"{name}, {state}": [] for name in trees for state in ("cold", "warm")}
+        preds = work / "cv.parquet"  # kemp-score's input, made once with a cache of its own
+        setup = {**os.environ, "NUMBA_CACHE_DIR": str(work / "setup-cache")}
+        _timed([str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out", str(work / "setup-shards"), "-q"], setup)
+        _timed([str(BIN / "kemp-predict"), "--baseline", "constant-velocity", str(work / "setup-shards"), "--out",
+                str(preds), "-q"], setup)
+        commands = ("kemp-preprocess", "kemp-score")
+        rows: dict[str, list[float]] = {f"{command}, {name}, {state}": [] for command in commands
+                                        for name in trees for state in ("cold", "warm")}
         for r in range(rounds):
             for name, tree in trees.items():
-                env = tree_env(tree, NUMBA_CACHE_DIR=str(work / f"cache-{r}-{name}"))
-                for state in ("cold", "warm"):
-                    out = work / f"out-{r}-{state}-{len(rows)}-{name.replace(' ', '_')}"
-                    rows[f"{name}, {state}"].append(_timed(
-                        [sys.executable, "-c", code, str(tree), "womd", str(tree / "fixtures" / "womd"),
-                         "--out", str(out), "-q"], env, cwd=tree))
-    print(f"kemp-preprocess womd of the fixtures, {rounds} rounds interleaved; "
+                for command in commands:
+                    env = tree_env(tree, NUMBA_CACHE_DIR=str(work / f"cache-{r}-{command}-{name}"))
+                    for state in ("cold", "warm"):
+                        out = work / f"out-{r}-{state}-{name.replace(' ', '_')}"
+                        args = (["kemp_cli.preprocess", "womd", str(tree / "fixtures" / "womd"), "--out", str(out)]
+                                if command == "kemp-preprocess" else
+                                ["kemp_cli.score", str(preds), "-g", str(tree / "fixtures" / "womd")])
+                        rows[f"{command}, {name}, {state}"].append(
+                            _timed([sys.executable, "-c", code, str(tree), *args, "-q"], env, cwd=tree))
+    print(f"kemp-preprocess womd and kemp-score of the fixtures, {rounds} rounds interleaved; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
-    print(f"| {'tree, numba cache':<48} | median s | range s |")
+    print(f"| {'command, tree, numba cache':<48} | median s | range s |")
     print(f"|{'-' * 50}|---|---|")
     for name, values in rows.items():
         print(f"| {name:<48} | {statistics.median(values):8.2f} | {min(values):.2f}-{max(values):.2f} |")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -24,6 +25,7 @@ from kemp_cli._common import (
     version_option,
     workers_option,
 )
+from kemp_cli._warm import compile_ahead
 from kemp_data.scene import ObjectType
 from kemp_data.vectorize.config import VectorizeConfig
 
@@ -166,7 +168,8 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: in
         if options.workers > len(files) and not records_per_shard:
             output.note(f"note: {len(files)} input file(s) for {options.workers} workers: pass --records-per-shard "
                         "N to cut files into more shards")
-        with progress_bar(total, disable=not bar) as update:
+        warm = compile_ahead("preprocess", output.note) if decoder == "numba" else contextlib.nullcontext()
+        with warm, progress_bar(total, disable=not bar) as update:
             summary = convert_womd(inputs, out, config, options, decoder=decoder,  # type: ignore[arg-type]
                                    progress=update)
         _report(summary, output, options.workers, "--records-per-shard")

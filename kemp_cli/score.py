@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,8 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
       kemp-score av1_preds.parquet --dataset av1 -g av1/val/data --map-dir map_files
       kemp-score challenge_submission.parquet --dataset av2 -g av2/val --task multi
     """
+    from kemp_cli._warm import compile_ahead
+    from kemp_metrics.io.womd.ground_truth import raw_files, resolve_ground_truth
     from kemp_metrics.score.report import format_table
     from kemp_metrics.score.womd import score_womd
     from kemp_metrics.womd import MotionMetricsConfig
@@ -91,7 +94,10 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
         if pr_curves is not None:
             require_matplotlib("--pr-curves")  # fail before the long part
         config = MotionMetricsConfig(trajectory_rules=rules)  # type: ignore[arg-type]
-        with count_bar(desc="ground truth", unit="scenario", disable=not bar) as update:
+        # Raw ground-truth files are decoded first: on a cold cache a helper compiles the metrics meanwhile.
+        raw = raw_files(resolve_ground_truth(paths))
+        warm = compile_ahead("score", output.note) if raw else contextlib.nullcontext()
+        with warm, count_bar(desc="ground truth", unit="scenario", disable=not bar) as update:
             result = score_womd(predictions, paths, config=config, allow_missing=allow_missing, workers=workers,
                                 progress=update)
         _write_reports(result, output, per_agent)

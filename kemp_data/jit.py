@@ -22,3 +22,13 @@ def njit(fn: F | None = None, **overrides: Any) -> Any:
     if fn is None:
         return lambda f: numba.njit(**options)(f)
     return numba.njit(**options)(fn)
+
+
+def in_cache(kernel: Any) -> bool:
+    """Whether numba's on-disk cache holds compiled code of `kernel` (a dispatcher made by `njit`) for its current
+    source and this numba: its cache index has an entry. Reads numba's cache index, an internal of numba's: if
+    that ever changes, the answer is True (so that callers never act on a guess)."""
+    try:
+        return bool(kernel._cache._cache_file._load_index())
+    except Exception:  # numba internals
+        return True

@@ -22,7 +22,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from kemp_data.jit import njit
+from kemp_data.jit import in_cache, njit
 
 # Indices into the counters array: how many rows of each kind a scenario has (`_SPEC` names their arrays).
 (N_TIMESTAMPS, N_TRACKS, N_STATES, N_OBJECTS_OF_INTEREST, N_TRACKS_TO_PREDICT, N_MAP_FEATURES, N_MAP_POINTS,
@@ -659,3 +659,9 @@ def _decode_arrays(payload: bytes, cap: np.ndarray, tracks_only: bool) -> tuple[
 
 
 __all__ = ["decode_scenario_arrays"]
+
+
+def decoder_in_cache() -> bool:
+    """Whether the wire decoder, the largest kernel of a WOMD command, is in numba's on-disk cache (a first run on
+    this machine compiles it: kemp_cli._warm)."""
+    return in_cache(_decode)

@@ -1,0 +1,109 @@
+"""A user's first run: compiling kemp's numba kernels on two cores instead of one.
+
+kemp's kernels are compiled once per machine (and per numba cache) and loaded from numba's on-disk cache by
+every later run. On a cold cache a command compiles the WOMD wire decoder first, its largest kernel, and every
+other kernel after it. `compile_ahead` says so in one line and starts a helper process (``python -m
+kemp_cli._warm TASK``) that meanwhile compiles those other kernels, by running the same steps on one tiny
+synthetic scenario decoded with the protobuf reference decoder instead; when the command reaches a kernel the
+helper has compiled, numba loads it from the cache. Where the command gets there first it compiles the kernel
+itself, and the helper then loads it, so nothing is compiled twice at once for long and the results are the same
+either way (numba writes each cache file atomically). On a warm cache nothing happens at all.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+__all__ = ["TASKS", "compile_ahead", "is_cold"]
+
+
+def _synthetic_payload(num_to_predict: int) -> bytes:
+    from kemp_data.womd.synthetic import make_scenario
+
+    return make_scenario(0, num_tracks=12, num_map_points=400, num_to_predict=num_to_predict).SerializeToString()
+
+
+def _warm_conversion(work: Path) -> None:
+    """What kemp-preprocess womd runs after decoding: the Scene checks, vectorizing, the shards."""
+    from kemp_data.conversion import convert_womd
+    from kemp_data.io.tfrecord import write_tfrecord
+
+    raw = work / "warm-up.tfrecord"
+    write_tfrecord(raw, [_synthetic_payload(2)], overwrite=True)
+    convert_womd([raw], work / "shards", decoder="protobuf")
+
+
+def _warm_scoring(work: Path) -> None:
+    """What kemp-score runs after decoding: the Scene checks, the tracks, matching, the metrics."""
+    import numpy as np
+
+    from kemp_data.shards.tracks import ScenarioTracks
+    from kemp_data.womd import decode_scenario
+    from kemp_metrics.io.womd.predictions import PredictionSet
+    from kemp_metrics.score.womd import match_scenario, to_metric_inputs
+    from kemp_metrics.womd import MotionMetricsConfig, aggregate_units, evaluate_units
+
+    tracks = ScenarioTracks.from_scene(decode_scenario(_synthetic_payload(2), "protobuf", tracks_only=True))
+    rows = tracks.tracks_to_predict
+    future = tracks.states[rows][:, 15::5, :2].astype(np.float32)  # (U, 16, 2): a perfect prediction
+    units, modes = len(rows), 6
+    preds = PredictionSet(
+        source="warm-up", kind="marginal", scenario_ids=(tracks.scenario_id,),
+        unit_scenario=np.zeros(units, np.int64), track_id=tracks.track_id[rows].astype(np.int64)[:, None],
+        trajectories=np.repeat(future[:, None, None], modes, axis=1), scores=np.ones((units, modes), np.float32),
+        num_modes=np.full(units, modes, np.int64))
+    config = MotionMetricsConfig()
+    match, _ = match_scenario(preds, 0, tracks)
+    gt, predictions, _ = to_metric_inputs(preds, [match], config.num_track_steps)
+    aggregate_units(evaluate_units(gt, predictions, config), config)
+
+
+TASKS: dict[str, Callable[[Path], None]] = {"preprocess": _warm_conversion, "score": _warm_scoring}
+
+
+def is_cold() -> bool:
+    """Whether numba's cache holds no compiled wire decoder (for this numba, source and machine)."""
+    from kemp_data.womd import decoder_in_cache
+
+    return not decoder_in_cache()
+
+
+@contextlib.contextmanager
+def compile_ahead(task: str, note: Callable[[str], None]) -> Iterator[None]:
+    """Around a command's work: on a cold cache, the one-line note and the helper for `task` (a TASKS key);
+    the helper is waited for at the end (it is then done, or loading what the command compiled), or stopped if
+    the command fails."""
+    if task not in TASKS:
+        raise ValueError(f"unknown warm-up task {task!r}")
+    if not is_cold():
+        yield
+        return
+    note("kemp: first run with this numba cache: compiling kemp's kernels for this machine (once; later runs "
+         "load them), on two processes")
+    helper = subprocess.Popen([sys.executable, "-m", "kemp_cli._warm", task], stdin=subprocess.DEVNULL,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ok = False
+    try:
+        yield
+        ok = True
+    finally:
+        if not ok:
+            helper.terminate()
+        helper.wait()
+
+
+def main(argv: list[str]) -> int:
+    """The helper: run one task on a tiny synthetic scenario in a temporary folder."""
+    (task,) = argv
+    with tempfile.TemporaryDirectory(prefix="kemp-warm-") as tmp:
+        TASKS[task](Path(tmp))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,109 @@
+"""A first run on a cold numba cache: one note, and a helper process that compiles, meanwhile, every kernel the
+command needs after the wire decoder (kemp_cli._warm); nothing at all on a warm cache."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from _support.paths import REPO_ROOT
+
+FIXTURES = REPO_ROOT / "fixtures" / "womd"
+NOTE = "kemp: first run with this numba cache: compiling kemp's kernels"
+
+# Runs one command in-process, recording every kernel numba compiles (not loads) meanwhile.
+RECORDING = r"""
+import importlib, json, sys
+from numba.core import event
+
+compiled = []
+
+class Listener(event.Listener):
+    def on_start(self, ev):
+        compiled.append(ev.data["dispatcher"].py_func.__module__ + "." + ev.data["dispatcher"].py_func.__qualname__)
+
+    def on_end(self, ev):
+        pass
+
+event.register("numba:compile", Listener())
+module, args = sys.argv[1], sys.argv[2:]
+try:
+    importlib.import_module(module).main(args)
+except SystemExit as exc:
+    assert not exc.code, exc.code
+print(json.dumps(compiled))
+"""
+
+
+def run(args: list[str], cache: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    return subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True, timeout=600, check=False)
+
+
+def compiled_by(module: str, args: list[str], cache: Path) -> list[str]:
+    proc = run(["-c", RECORDING, module, *args], cache)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow  # cold compiles of both commands' kernels, twice
+def test_the_helper_compiles_all_but_the_decoder(tmp_path: Path) -> None:
+    """After the helper of each task has run on an empty cache, the command itself compiles the wire decoder
+    (and its callees) and nothing else: the helper's synthetic run takes the command's very signatures."""
+    cache = tmp_path / "cache"
+    for task in ("preprocess", "score"):
+        helper = run(["-m", "kemp_cli._warm", task], cache)
+        assert helper.returncode == 0, helper.stderr
+    shards = tmp_path / "shards"
+    made = compiled_by("kemp_cli.preprocess", ["womd", str(FIXTURES), "--out", str(shards), "-q"], cache)
+    assert made and {name.rsplit(".", 1)[0] for name in made} == {"kemp_data.womd._wire"}, made
+    preds = tmp_path / "cv.parquet"
+    proc = subprocess.run([str(Path(sys.executable).with_name("kemp-predict")), "--baseline", "constant-velocity",
+                           str(shards), "--out", str(preds), "-q"], capture_output=True, text=True, check=False,
+                          env={**os.environ, "NUMBA_CACHE_DIR": str(cache)})
+    assert proc.returncode == 0, proc.stderr
+    fresh = tmp_path / "cache-score"
+    assert run(["-m", "kemp_cli._warm", "score"], fresh).returncode == 0
+    made = compiled_by("kemp_cli.score", [str(preds), "-g", str(FIXTURES), "-q"], fresh)
+    assert made and {name.rsplit(".", 1)[0] for name in made} == {"kemp_data.womd._wire"}, made
+
+
+@pytest.mark.slow  # a cold compile of kemp-preprocess
+def test_a_cold_cache_says_so_once_and_a_warm_one_starts_nothing(tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    cold = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / "a")], cache)
+    assert cold.returncode == 0, cold.stderr
+    assert cold.stderr.count(NOTE) == 1 and NOTE not in cold.stdout
+    warm = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / "b")], cache)
+    assert warm.returncode == 0 and NOTE not in warm.stderr
+    quiet = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / "c"), "-q"],
+                tmp_path / "other-cache")
+    assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout == ""
+    for name in ("a", "b", "c"):  # the same shards whether the helper ran or not
+        assert (tmp_path / name / "manifest.json").is_file()
+
+
+def test_a_failing_command_stops_its_helper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The helper is waited for when the command ends, and stopped when it fails (no process left behind)."""
+    import kemp_cli._warm as warm
+
+    monkeypatch.setattr(warm, "is_cold", lambda: True)
+    started: list[subprocess.Popen] = []
+    real = subprocess.Popen
+
+    def spy(*args, **kwargs):
+        started.append(real([sys.executable, "-c", "import time; time.sleep(60)"], **kwargs))
+        return started[-1]
+
+    monkeypatch.setattr(subprocess, "Popen", spy)
+    notes: list[str] = []
+    with pytest.raises(RuntimeError, match="boom"), warm.compile_ahead("preprocess", notes.append):
+        raise RuntimeError("boom")
+    assert len(started) == 1 and started[0].poll() is not None and notes[0].startswith(NOTE)
+    with pytest.raises(ValueError, match="unknown warm-up task"), warm.compile_ahead("nope", notes.append):
+        pass
