@@ -7,19 +7,23 @@ kemp_cli._warm TASK``) that meanwhile compiles those other kernels, by running t
 synthetic scenario decoded with the protobuf reference decoder instead; when the command reaches a kernel the
 helper has compiled, numba loads it from the cache. Where the command gets there first it compiles the kernel
 itself, and the helper then loads it, so nothing is compiled twice at once for long and the results are the same
-either way (numba writes each cache file atomically). On a warm cache nothing happens at all.
+either way (numba writes each cache file atomically). On a warm cache nothing happens at all, and
+``KEMP_COMPILE_AHEAD=0`` turns the helper off.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["TASKS", "compile_ahead", "is_cold"]
+__all__ = ["ENV_SWITCH", "TASKS", "compile_ahead", "is_cold"]
+
+ENV_SWITCH = "KEMP_COMPILE_AHEAD"  # "0": no helper process (the command compiles everything itself)
 
 
 def _synthetic_payload(num_to_predict: int) -> bytes:
@@ -74,17 +78,18 @@ def is_cold() -> bool:
 
 
 @contextlib.contextmanager
-def compile_ahead(task: str, note: Callable[[str], None]) -> Iterator[None]:
-    """Around a command's work: on a cold cache, the one-line note and the helper for `task` (a TASKS key);
-    the helper is waited for at the end (it is then done, or loading what the command compiled), or stopped if
-    the command fails."""
+def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[None]:
+    """Around a command's work: on a cold cache, the one-line note (where `note` is given: the commands give it
+    where they show their progress bar) and the helper for `task` (a TASKS key); the helper is waited for at
+    the end (it is then done, or loading what the command compiled), or stopped if the command fails."""
     if task not in TASKS:
         raise ValueError(f"unknown warm-up task {task!r}")
-    if not is_cold():
+    if os.environ.get(ENV_SWITCH, "1") == "0" or not is_cold():
         yield
         return
-    note("kemp: first run with this numba cache: compiling kemp's kernels for this machine (once; later runs "
-         "load them), on two processes")
+    if note is not None:
+        note("kemp: first run with this numba cache: compiling kemp's kernels for this machine (once; later runs "
+             "load them), on two processes")
     helper = subprocess.Popen([sys.executable, "-m", "kemp_cli._warm", task], stdin=subprocess.DEVNULL,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ok = False

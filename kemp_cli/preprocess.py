@@ -168,7 +168,9 @@ def womd(inputs: tuple[str, ...], out: Path, decoder: str, records_per_shard: in
         if options.workers > len(files) and not records_per_shard:
             output.note(f"note: {len(files)} input file(s) for {options.workers} workers: pass --records-per-shard "
                         "N to cut files into more shards")
-        warm = compile_ahead("preprocess", output.note) if decoder == "numba" else contextlib.nullcontext()
+        # A first run's compiling, said where the progress bar is shown (a terminal, or --progress).
+        note = output.note if bar else None
+        warm = compile_ahead("preprocess", note) if decoder == "numba" else contextlib.nullcontext()
         with warm, progress_bar(total, disable=not bar) as update:
             summary = convert_womd(inputs, out, config, options, decoder=decoder,  # type: ignore[arg-type]
                                    progress=update)

@@ -96,7 +96,7 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
         config = MotionMetricsConfig(trajectory_rules=rules)  # type: ignore[arg-type]
         # Raw ground-truth files are decoded first: on a cold cache a helper compiles the metrics meanwhile.
         raw = raw_files(resolve_ground_truth(paths))
-        warm = compile_ahead("score", output.note) if raw else contextlib.nullcontext()
+        warm = compile_ahead("score", output.note if bar else None) if raw else contextlib.nullcontext()
         with warm, count_bar(desc="ground truth", unit="scenario", disable=not bar) as update:
             result = score_womd(predictions, paths, config=config, allow_missing=allow_missing, workers=workers,
                                 progress=update)

@@ -43,7 +43,8 @@ print(json.dumps(found))
 
 @pytest.mark.slow  # a cold compile of every kernel of kemp-preprocess and kemp-score (~20 s)
 def test_no_kernel_is_compiled_again_for_a_literal_argument(tmp_path: Path) -> None:
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    # Every kernel compiled in this process: no helper compiling some of them ahead (kemp_cli._warm).
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "KEMP_COMPILE_AHEAD": "0"}
     proc = subprocess.run([sys.executable, "-c", CHILD, str(tmp_path), str(REPO_ROOT / "fixtures" / "womd")],
                           env=env, capture_output=True, text=True, timeout=600, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from _support.paths import REPO_ROOT
@@ -73,19 +74,28 @@ def test_the_helper_compiles_all_but_the_decoder(tmp_path: Path) -> None:
     assert made and {name.rsplit(".", 1)[0] for name in made} == {"kemp_data.womd._wire"}, made
 
 
-@pytest.mark.slow  # a cold compile of kemp-preprocess
-def test_a_cold_cache_says_so_once_and_a_warm_one_starts_nothing(tmp_path: Path) -> None:
-    cache = tmp_path / "cache"
-    cold = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / "a")], cache)
-    assert cold.returncode == 0, cold.stderr
+@pytest.mark.slow  # cold compiles of kemp-preprocess
+def test_a_cold_cache_says_so_once_where_progress_is_shown(tmp_path: Path) -> None:
+    """Like the progress bar: on a terminal or with --progress (captured here, so --progress), never with -q;
+    nothing on a warm cache; the same shards whether the helper ran or not."""
+    def preprocess(out: str, cache: str, *flags: str) -> subprocess.CompletedProcess:
+        proc = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / out), *flags],
+                   tmp_path / cache)
+        assert proc.returncode == 0, proc.stderr
+        return proc
+
+    cold = preprocess("a", "cache", "--progress")
     assert cold.stderr.count(NOTE) == 1 and NOTE not in cold.stdout
-    warm = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / "b")], cache)
-    assert warm.returncode == 0 and NOTE not in warm.stderr
-    quiet = run(["-m", "kemp_cli.preprocess", "womd", str(FIXTURES), "--out", str(tmp_path / "c"), "-q"],
-                tmp_path / "other-cache")
-    assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout == ""
-    for name in ("a", "b", "c"):  # the same shards whether the helper ran or not
-        assert (tmp_path / name / "manifest.json").is_file()
+    assert NOTE not in preprocess("b", "cache", "--progress").stderr  # warm
+    assert NOTE not in preprocess("c", "cache-2").stderr  # not a terminal, no --progress
+    quiet = preprocess("d", "cache-3", "-q")
+    assert quiet.stderr == "" and quiet.stdout == ""
+    from kemp_data.shards.reader import read_all
+
+    first = read_all(tmp_path / "a")
+    for name in ("b", "c", "d"):
+        again = read_all(tmp_path / name)
+        assert all(np.array_equal(first[k], again[k]) for k in first)
 
 
 def test_a_failing_command_stops_its_helper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -107,3 +117,7 @@ def test_a_failing_command_stops_its_helper(tmp_path: Path, monkeypatch: pytest.
     assert len(started) == 1 and started[0].poll() is not None and notes[0].startswith(NOTE)
     with pytest.raises(ValueError, match="unknown warm-up task"), warm.compile_ahead("nope", notes.append):
         pass
+    monkeypatch.setenv(warm.ENV_SWITCH, "0")
+    with warm.compile_ahead("preprocess", notes.append):
+        pass
+    assert len(started) == 1 and len(notes) == 1  # switched off: no helper, no note
