@@ -9,8 +9,8 @@
 - No per-sample Python: the buffer and the batches move whole columns of a record batch at a time
   (`ShuffleBuffer`), in the order of the classic per-sample shuffle buffer.
 - Every shard file's size and CRC-32C are checked on its first read in the process (kemp_data's reader,
-  verify="crc"); a later epoch checks the CRC again only if the file is not the one checked (device, inode,
-  size or modification time differ), else its size.
+  verify="crc"); a later epoch checks the CRC again only if the file is not the one checked (its manifest
+  entry, device, inode, size, modification or change time differ), else its size.
 - The horizons (history H, future T) come from the shard manifests, so WOMD (11/80), Argoverse 1 (20/30)
   and Argoverse 2 (50/60) shards all work; all folders of one dataset must agree.
 
@@ -110,14 +110,47 @@ class ShardDataset(IterableDataset):
             raise ValueError("min_travel_m needs the targets (the future) of the samples")
         self.min_travel_m = float(min_travel_m)
         self.columns = [*INPUT_COLUMNS, *(TARGET_COLUMNS if targets else ()), *(META_COLUMNS if meta else ())]
+        self._check_shapes()
         self.epoch = 0
-        self._files = {(folder, i): Path(folder) / entry["file"]
-                       for folder in self.folders for i, entry in enumerate(read_manifest(folder)["shards"])}
-        self._verified: dict[tuple[str, int], tuple[int, ...]] = {}  # shard -> identity when its CRC was checked
+        self._verified: dict[tuple[str, int], tuple] = {}  # shard -> its identity when its CRC was checked
         self._buffer_store: dict[str, np.ndarray] = {}
         # With persistent loader workers (make_loader(..., persistent=True)): the epoch in shared memory, so
         # that set_epoch in the main process reaches the workers' copies of the dataset.
         self._shared_epoch: Any = None
+
+    def _check_shapes(self) -> None:
+        """Every folder's columns have the same shape and dtype once cut to the neighbours and segments kept
+        (folders converted with other --max-neighbors, --max-polylines or --points-per-polyline cannot be
+        batched together): one line naming both folders otherwise."""
+        first: dict[str, tuple] = {}
+        for folder in self.folders:
+            spec = read_manifest(folder)["columns"]
+            for col in self.columns:
+                if col not in spec:
+                    continue
+                shape = list(spec[col]["shape"])
+                for prefix, limit in (("nbr_", self.max_neighbors), ("map_", self.max_map_segments)):
+                    if col.startswith(prefix) and limit is not None and shape:
+                        shape[0] = min(shape[0], limit)
+                dtype = "str" if spec[col]["dtype"].startswith("<U") else spec[col]["dtype"]
+                this = (tuple(shape), dtype, folder)
+                seen = first.setdefault(col, this)
+                if this[:2] != seen[:2]:
+                    raise ValueError(f"{folder}: column {col} is {this[1]} {this[0]}, but {seen[2]} has {seen[1]} "
+                                     f"{seen[0]}; one run batches shards of one shape (convert them with the same "
+                                     f"options, or cut them with max_neighbors / max_map_segments)")
+
+    def _identity(self, folder: str, index: int) -> tuple | None:
+        """What says a shard file is the one whose CRC was checked: its manifest entry (file, bytes, CRC) and the
+        file's device, inode, size, modification and change times (a rewrite in place changes the change time
+        even where it keeps the modification time). None where either cannot be read (the reader says why)."""
+        try:
+            entry = read_manifest(folder)["shards"][index]
+            st = (Path(folder) / entry["file"]).stat()
+        except (OSError, ValueError, KeyError, IndexError):
+            return None
+        return (entry["file"], entry["bytes"], entry["crc32c"], st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
+                st.st_ctime_ns)
 
     def __getstate__(self) -> dict[str, Any]:  # what a spawned loader worker gets: no buffer, nothing verified
         return {**self.__dict__, "_buffer_store": {}, "_verified": {}}
@@ -147,8 +180,8 @@ class ShardDataset(IterableDataset):
             # Each file's CRC-32C is checked on its first read in this process and again whenever the file is
             # another one since (device, inode, size or modification time changed); the later epochs check
             # its size (as iter_batches' verify="size").
-            identity = _file_identity(self._files[(folder, index)])
-            verify = "size" if self._verified.get((folder, index)) == identity else "crc"
+            identity = self._identity(folder, index)
+            verify = "size" if identity is not None and self._verified.get((folder, index)) == identity else "crc"
             for chunk in iter_batches(folder, READ_ROWS, self.columns, shards=[index], verify=verify):
                 for name, limit in (("nbr_", self.max_neighbors), ("map_", self.max_map_segments)):
                     if limit is not None:
@@ -181,14 +214,6 @@ class ShardDataset(IterableDataset):
             self._buffer_store = buffer.store
             yield from batches.add(rest)
         yield from batches.rest()
-
-
-def _file_identity(path: Path) -> tuple[int, ...] | None:
-    try:
-        st = path.stat()
-    except OSError:
-        return None  # the reader says what is wrong with it
-    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 class ShuffleBuffer:

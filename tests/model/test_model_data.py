@@ -209,6 +209,7 @@ def test_batches_are_the_per_sample_loops(womd_shards: Path, batch_size: int, bu
                                           min_travel_m: float) -> None:
     """Whole epochs against the per-sample loop over the same record batches: the same samples in the same
     batches, every column; tensors contiguous and writable (Arrow's read-only buffers are never handed out)."""
+    from kemp_data.shards.reader import iter_batches
     from kemp_model.data import travel
 
     ds = ShardDataset([womd_shards], batch_size, shuffle=True, seed=2, buffer_size=buffer_size, meta=True,
@@ -217,10 +218,12 @@ def test_batches_are_the_per_sample_loops(womd_shards: Path, batch_size: int, bu
     ds.set_epoch(3)
     shards, _ = ds._my_shards()
     chunks = []
-    for chunk in ShardDataset._chunks(ShardDataset([womd_shards], 1, meta=True, max_neighbors=5,
-                                                   max_map_segments=9), shards):
-        keep = travel(chunk) >= min_travel_m
-        chunks.append({"x": np.arange(keep.sum()), **{k: v[keep] for k, v in chunk.items()}})
+    for folder, index in shards:  # the reference reads the record batches itself, and cuts and filters them
+        for chunk in iter_batches(folder, 128, ds.columns, shards=[index]):
+            chunk = {k: v[:, :5] if k.startswith("nbr_") else v[:, :9] if k.startswith("map_") else v
+                     for k, v in chunk.items()}
+            keep = travel(chunk) >= min_travel_m
+            chunks.append({"x": np.arange(keep.sum()), **{k: v[keep] for k, v in chunk.items()}})
     want = per_sample_shuffle(chunks, buffer_size, np.random.default_rng([2, 3, 0, 1]))
     assert [len(b["track_id"]) for b in got] == [len(want[i : i + batch_size]) for i in range(0, len(want), batch_size)]
     assert sum(len(b["track_id"]) for b in got) == len(want) > 0
@@ -280,3 +283,57 @@ def test_epochs_and_iterators_at_once_do_not_share_a_buffer(womd_shards: Path) -
     assert "hist_xy" in ds._buffer_store and ds._verified  # kept for the next epoch
     copy = pickle.loads(pickle.dumps(ds))
     assert copy._buffer_store == {} and copy._verified == {} and keys(epoch(copy, 1)) == alone[1]
+
+
+def test_a_later_epoch_never_writes_into_batches_handed_out(womd_shards: Path) -> None:
+    """The buffer's memory is reused by the next epoch: the tensors of an epoch, kept, stay as they were."""
+    ds = ShardDataset([womd_shards], 3, shuffle=True, seed=5, buffer_size=4, meta=True)
+    kept = epoch(ds, 0)
+    copies = [{k: v.clone() if isinstance(v, torch.Tensor) else v.copy() for k, v in b.items()} for b in kept]
+    epoch(ds, 1)
+    epoch(ds, 2)
+    for b, c in zip(kept, copies, strict=True):
+        for k, v in b.items():
+            assert (torch.equal(v, c[k]) if isinstance(v, torch.Tensor) else np.array_equal(v, c[k])), k
+
+
+def test_folders_of_other_shapes_are_refused_in_one_line(tmp_path: Path, womd_fixture_files: list[Path],
+                                                         womd_shards: Path) -> None:
+    """Shards converted with other cuts cannot be batched together: one line naming both folders, unless the
+    dataset's own cut makes them agree."""
+    from kemp_data.vectorize.config import VectorizeConfig
+
+    other = tmp_path / "fewer-neighbours"
+    convert_womd(womd_fixture_files, other, VectorizeConfig(max_neighbors=8))
+    with pytest.raises(ValueError, match=f"{other}: column nbr_xy is float32 \\(8, 11, 2\\), but {womd_shards} has "
+                                         f"float32 \\(64, 11, 2\\)"):
+        ShardDataset([womd_shards, other], 4)
+    both = ShardDataset([womd_shards, other], 4, max_neighbors=8, meta=True)
+    n = len(read_all(womd_shards, columns=["track_id"])["track_id"])
+    assert sum(len(b["track_id"]) for b in epoch(both)) == 2 * n
+
+
+def test_a_shard_is_crc_checked_again_after_its_folder_is_rewritten(tmp_path: Path, womd_fixture_files: list[Path],
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """The identity of a checked file includes its manifest entry: a folder converted again is checked again,
+    and a file that cannot be read is never taken as checked."""
+    import kemp_data.shards.manifest as manifest
+    from kemp_data.shards.reader import ShardError
+
+    folder = tmp_path / "shards"
+    convert_womd(womd_fixture_files, folder, options=ConversionOptions(fmt="arrow"))
+    checked: list[str] = []
+    real = manifest.crc32c_file
+    monkeypatch.setattr(manifest, "crc32c_file", lambda path: checked.append(Path(path).name) or real(path))
+    ds = ShardDataset([folder], 4)
+    epoch(ds, 0)
+    assert len(checked) == 2
+    convert_womd(womd_fixture_files, folder, options=ConversionOptions(fmt="arrow", compression="none",
+                                                                       overwrite=True))
+    epoch(ds, 1)
+    assert len(checked) == 4  # the new files, checked
+    assert ds._identity(str(tmp_path / "missing"), 0) is None
+    victim = sorted((folder / "samples").iterdir())[0]
+    victim.unlink()
+    with pytest.raises(ShardError, match=f"{victim.name}: missing"):
+        epoch(ds, 2)
