@@ -26,9 +26,14 @@ def njit(fn: F | None = None, **overrides: Any) -> Any:
 
 def in_cache(kernel: Any) -> bool:
     """Whether numba's on-disk cache holds compiled code of `kernel` (a dispatcher made by `njit`) for its current
-    source and this numba: its cache index has an entry. Reads numba's cache index, an internal of numba's: if
-    that ever changes, the answer is True (so that callers never act on a guess)."""
+    source, this numba and this machine's CPU: its cache index has an entry for this codegen. Reads numba's cache
+    index, an internal of numba's: if that ever changes, the answer is True (so that callers never act on a
+    guess)."""
     try:
-        return bool(kernel._cache._cache_file._load_index())
+        index = kernel._cache._cache_file._load_index()
+        if not index:
+            return False
+        magic = kernel.targetctx.codegen().magic_tuple()
+        return any(isinstance(key, tuple) and len(key) > 1 and key[1] == magic for key in index)
     except Exception:  # numba internals
         return True

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kemp_data.jit import in_cache
 from kemp_data.scene import POLYGON_KINDS, ObjectType, Scene
 from kemp_data.vectorize import _kernels
 from kemp_data.vectorize.columns import columns
@@ -209,3 +210,9 @@ def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig) -> dict[str, np.
 
 
 __all__ = ["MapSegments", "ObjectType", "select_targets", "to_agent_frame", "to_world_frame", "vectorize_scene"]
+
+
+def kernels_in_cache() -> bool:
+    """Whether the vectorizer's kernels are in numba's on-disk cache (judged by its neighbour search; a first
+    run compiles them: kemp_cli._warm)."""
+    return in_cache(_kernels.neighbours)

@@ -13,6 +13,7 @@ from typing import Literal
 
 import numpy as np
 
+from kemp_data.jit import in_cache
 from kemp_metrics.errors import GroundTruthError, PredictionError
 from kemp_metrics.womd import _kernels, reference
 from kemp_metrics.womd.config import MotionMetricsConfig
@@ -432,3 +433,8 @@ def precision_recall_curves(
                     )
                 )
     return curves
+
+
+def kernels_in_cache() -> bool:
+    """Whether the metrics' main kernel is in numba's on-disk cache (a first run compiles it: kemp_cli._warm)."""
+    return in_cache(_kernels.evaluate_units)

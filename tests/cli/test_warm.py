@@ -98,11 +98,13 @@ def test_a_cold_cache_says_so_once_where_progress_is_shown(tmp_path: Path) -> No
         assert all(np.array_equal(first[k], again[k]) for k in first)
 
 
-def test_a_failing_command_stops_its_helper(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The helper is waited for when the command ends, and stopped when it fails (no process left behind)."""
+def test_the_helper_is_stopped_when_the_command_ends(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The command never waits for its helper: done or failed, a helper still running is stopped (no process
+    left behind); no helper where only part is to compile, on one core, or when switched off."""
     import kemp_cli._warm as warm
 
-    monkeypatch.setattr(warm, "is_cold", lambda: True)
+    cold = [(True, True)]
+    monkeypatch.setattr(warm, "is_cold", lambda task: cold[0])
     started: list[subprocess.Popen] = []
     real = subprocess.Popen
 
@@ -115,9 +117,39 @@ def test_a_failing_command_stops_its_helper(tmp_path: Path, monkeypatch: pytest.
     with pytest.raises(RuntimeError, match="boom"), warm.compile_ahead("preprocess", notes.append):
         raise RuntimeError("boom")
     assert len(started) == 1 and started[0].poll() is not None and notes[0].startswith(NOTE)
+    with warm.compile_ahead("score", None):
+        pass
+    assert len(started) == 2 and started[1].poll() is not None and len(notes) == 1  # no note without `note`
     with pytest.raises(ValueError, match="unknown warm-up task"), warm.compile_ahead("nope", notes.append):
         pass
-    monkeypatch.setenv(warm.ENV_SWITCH, "0")
+    for state, cores, switch in (((False, True), 2, "1"), ((True, False), 2, "1"), ((True, True), 1, "1"),
+                                 ((True, True), 2, "0")):
+        cold[0] = state
+        monkeypatch.setattr(warm, "_cores", lambda cores=cores: cores)
+        monkeypatch.setenv(warm.ENV_SWITCH, switch)
+        with warm.compile_ahead("preprocess", notes.append):
+            pass
+    assert len(started) == 2 and len(notes) == 5  # the note each time, never a helper
+    cold[0] = (False, False)
     with warm.compile_ahead("preprocess", notes.append):
         pass
-    assert len(started) == 1 and len(notes) == 1  # switched off: no helper, no note
+    assert len(notes) == 5  # warm: nothing
+
+
+def test_a_stopped_helper_removes_its_folder(tmp_path: Path) -> None:
+    """SIGTERM (the command ending first) ends the helper through its cleanup: no kemp-warm-* folder is left."""
+    import signal
+    import time
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp")}
+    (tmp_path / "tmp").mkdir()
+    helper = subprocess.Popen([sys.executable, "-m", "kemp_cli._warm", "preprocess"], env=env,
+                              stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list((tmp_path / "tmp").glob("kemp-warm-*")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert list((tmp_path / "tmp").glob("kemp-warm-*")), "the helper never made its folder"
+    helper.send_signal(signal.SIGTERM)
+    _, err = helper.communicate(timeout=60)
+    assert helper.returncode == 0, err
+    assert not list((tmp_path / "tmp").glob("kemp-warm-*"))

@@ -188,3 +188,25 @@ def test_worker_processes_end_without_teardown_but_keep_their_output(tmp_path):
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert sorted(lines[:-1]) == [f"worker line {i}" for i in range(4)] and lines[-1] == "still running: 0"
+
+
+EXIT_NOW = """
+import atexit, sys
+atexit.register(lambda: open(sys.argv[1], "w").write("teardown ran"))
+from kemp_metrics.io.sources import _init_worker
+_init_worker(())
+print("printed, not flushed")
+"""
+
+
+def test_a_worker_skips_the_teardown_registered_before_it(tmp_path):
+    """What a worker's initializer arranges: at exit its output is flushed and the process ends at once, so the
+    exit handlers registered before (numba's, LLVM's, Arrow's; here a marker) never run."""
+    import subprocess
+    import sys
+
+    marker = tmp_path / "marker"
+    proc = subprocess.run([sys.executable, "-c", EXIT_NOW, str(marker)], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "printed, not flushed\n" and not marker.exists()
