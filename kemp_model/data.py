@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from kemp_data.shards.reader import iter_batches, read_manifest
+from kemp_data.shards.reader import MANIFEST, iter_batches, read_manifest
 from kemp_data.shards.schema import SCHEMA_VERSION
 from kemp_model.model import INPUT_COLUMNS
 
@@ -113,6 +113,7 @@ class ShardDataset(IterableDataset):
         self._check_shapes()
         self.epoch = 0
         self._verified: dict[tuple[str, int], tuple] = {}  # shard -> its identity when its CRC was checked
+        self._manifests: dict[str, tuple[tuple, list]] = {}  # folder -> (its manifest file's identity, shards)
         self._buffer_store: dict[str, np.ndarray] = {}
         # With persistent loader workers (make_loader(..., persistent=True)): the epoch in shared memory, so
         # that set_epoch in the main process reaches the workers' copies of the dataset.
@@ -143,17 +144,24 @@ class ShardDataset(IterableDataset):
     def _identity(self, folder: str, index: int) -> tuple | None:
         """What says a shard file is the one whose CRC was checked: its manifest entry (file, bytes, CRC) and the
         file's device, inode, size, modification and change times (a rewrite in place changes the change time
-        even where it keeps the modification time). None where either cannot be read (the reader says why)."""
+        even where it keeps the modification time). None where either cannot be read (the reader says why).
+        The manifest is parsed again only when its own file changed."""
         try:
-            entry = read_manifest(folder)["shards"][index]
+            mst = (Path(folder) / MANIFEST).stat()
+            key = (mst.st_dev, mst.st_ino, mst.st_size, mst.st_mtime_ns, mst.st_ctime_ns)
+            known = self._manifests.get(folder)
+            if known is None or known[0] != key:
+                known = (key, read_manifest(folder)["shards"])
+                self._manifests[folder] = known
+            entry = known[1][index]
             st = (Path(folder) / entry["file"]).stat()
         except (OSError, ValueError, KeyError, IndexError):
             return None
-        return (entry["file"], entry["bytes"], entry["crc32c"], st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns,
-                st.st_ctime_ns)
+        return (key, entry["file"], entry["bytes"], entry["crc32c"], st.st_dev, st.st_ino, st.st_size,
+                st.st_mtime_ns, st.st_ctime_ns)
 
     def __getstate__(self) -> dict[str, Any]:  # what a spawned loader worker gets: no buffer, nothing verified
-        return {**self.__dict__, "_buffer_store": {}, "_verified": {}}
+        return {**self.__dict__, "_buffer_store": {}, "_verified": {}, "_manifests": {}}
 
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch whose order the next iterator yields (call before creating the iterator)."""
