@@ -42,8 +42,6 @@ def _noop() -> None:
 
 def _start(pids: Any, initializer: Callable[..., None] | None, initargs: tuple) -> None:
     pids.put(os.getpid())
-    pids.close()  # this worker's only message on that queue: flushed now, whatever ends the process later
-    pids.join_thread()
     if initializer is not None:
         initializer(*initargs)
 
