@@ -185,9 +185,8 @@ class ShardDataset(IterableDataset):
         """The record batches of the shards in order, cut to the nearest neighbours / segments, and filtered
         by travel; the cut columns are views until the batch or the buffer copies them."""
         for folder, index in shards:
-            # Each file's CRC-32C is checked on its first read in this process and again whenever the file is
-            # another one since (device, inode, size or modification time changed); the later epochs check
-            # its size (as iter_batches' verify="size").
+            # Each file's CRC-32C is checked on its first read in this process and again whenever it is another
+            # file since (`_identity`); the later epochs check its size (iter_batches' verify="size").
             identity = self._identity(folder, index)
             verify = "size" if identity is not None and self._verified.get((folder, index)) == identity else "crc"
             for chunk in iter_batches(folder, READ_ROWS, self.columns, shards=[index], verify=verify):
@@ -256,7 +255,7 @@ class ShuffleBuffer:
             return {col: values[:0].copy() for col, values in chunk.items()}
         slots = self.rng.integers(self.capacity, size=m)  # the same draws as m calls of rng.integers(capacity)
         rows = np.arange(fill, n)
-        order = np.lexsort((rows, slots))  # by slot, then by arrival
+        order = np.argsort(slots, kind="stable")  # by slot, then by arrival (rows are in arrival order)
         s, r = slots[order], rows[order]
         first = np.ones(m, bool)
         first[1:] = s[1:] != s[:-1]
