@@ -345,6 +345,90 @@ def gather_segments(point_offsets, points, feature, first, length, prev, chosen,
 
 
 @njit
+def segment_rows(point_offsets, points, feature, first, length, prev, rows, out_xy, out_valid, out_prev,
+                 out_has_prev):
+    """The segments `rows` (U,) of `segment_table` as a world-frame table (the map table of a shard): out_xy
+    (U, P, 2) float64, 0 past a segment's length; out_valid (U, P) bool; out_prev (U, 2) float64, the run's
+    point before the segment's first (0 where there is none); out_has_prev (U,) bool. `expand_segments` turns
+    rows of it into what `gather_segments` writes, bit for bit."""
+    p_cap = out_valid.shape[1]
+    for u in range(len(rows)):
+        g = rows[u]
+        f = feature[g]
+        st = point_offsets[f]
+        n = point_offsets[f + 1] - st
+        j0, ln = first[g], length[g]
+        for q in range(p_cap):
+            if q < ln:
+                p = st + j0 + q if j0 + q < n else st + j0 + q - n
+                out_xy[u, q, 0] = points[p, 0]
+                out_xy[u, q, 1] = points[p, 1]
+                out_valid[u, q] = True
+            else:
+                out_xy[u, q, 0] = 0.0
+                out_xy[u, q, 1] = 0.0
+                out_valid[u, q] = False
+        o = prev[g]
+        out_has_prev[u] = o >= 0
+        out_prev[u, 0] = points[o, 0] if o >= 0 else 0.0
+        out_prev[u, 1] = points[o, 1] if o >= 0 else 0.0
+
+
+@njit
+def expand_segments(seg_xy, seg_valid, seg_prev, seg_has_prev, seg_type, seg_id, index, ox, oy, cos_h, sin_h,
+                    out_xy, out_dir, out_valid, out_type, out_id):
+    """Rows of a `segment_rows` table in each sample's frame: index (K, M) int rows of the table (-1: padding),
+    ox, oy, cos_h, sin_h (K,) the frames; writes out_xy, out_dir (K, M, P, 2) float32, out_valid (K, M, P),
+    out_type (K, M) int8, out_id (K, M) int64 exactly as `gather_segments` does from the scene (the same
+    arithmetic in the same order; a segment's valid points are a prefix of its row)."""
+    n_k, m_cap, p_cap = out_valid.shape
+    for k in range(n_k):
+        c, s, x0, y0 = cos_h[k], sin_h[k], ox[k], oy[k]
+        for r in range(m_cap):
+            g = index[k, r]
+            if g < 0:
+                for q in range(p_cap):
+                    out_xy[k, r, q, 0] = 0.0
+                    out_xy[k, r, q, 1] = 0.0
+                    out_dir[k, r, q, 0] = 0.0
+                    out_dir[k, r, q, 1] = 0.0
+                    out_valid[k, r, q] = False
+                out_type[k, r] = 0
+                out_id[k, r] = -1
+                continue
+            out_type[k, r] = seg_type[g]
+            out_id[k, r] = seg_id[g]
+            ln = 0
+            while ln < p_cap and seg_valid[g, ln]:
+                ln += 1
+            for q in range(p_cap):
+                ux, uy = 0.0, 0.0
+                if q < ln:
+                    px, py = seg_xy[g, q, 0], seg_xy[g, q, 1]
+                    dx, dy = px - x0, py - y0
+                    out_xy[k, r, q, 0] = c * dx + s * dy
+                    out_xy[k, r, q, 1] = -s * dx + c * dy
+                    out_valid[k, r, q] = True
+                    if q > 0:
+                        vx, vy = px - seg_xy[g, q - 1, 0], py - seg_xy[g, q - 1, 1]
+                    elif seg_has_prev[g]:
+                        vx, vy = px - seg_prev[g, 0], py - seg_prev[g, 1]
+                    elif ln > 1:
+                        vx, vy = seg_xy[g, 1, 0] - px, seg_xy[g, 1, 1] - py
+                    else:
+                        vx, vy = 0.0, 0.0
+                    norm = np.sqrt(vx * vx + vy * vy)
+                    if norm > 0:
+                        ux, uy = vx / norm, vy / norm
+                else:
+                    out_xy[k, r, q, 0] = 0.0
+                    out_xy[k, r, q, 1] = 0.0
+                    out_valid[k, r, q] = False
+                out_dir[k, r, q, 0] = c * ux + s * uy
+                out_dir[k, r, q, 1] = -s * ux + c * uy
+
+
+@njit
 def wrap_angle(a):
     """(a + pi) % (2 pi) - pi with numpy's floored remainder, bit for bit; the fmod only off [-3 pi, 3 pi)."""
     x = a + np.pi

@@ -15,7 +15,7 @@ import numpy as np
 from kemp_data.jit import in_cache
 from kemp_data.scene import POLYGON_KINDS, ObjectType, Scene
 from kemp_data.vectorize import _kernels
-from kemp_data.vectorize.columns import columns
+from kemp_data.vectorize.columns import PER_SAMPLE_MAP, columns, segment_columns, stored_columns
 from kemp_data.vectorize.config import VectorizeConfig
 
 
@@ -102,10 +102,59 @@ def vectorize_scene(scene: Scene, config: VectorizeConfig) -> tuple[dict[str, np
     return {name: np.ascontiguousarray(out[name], dtype=dtype) for name, (dtype, _) in spec.items()}, skipped
 
 
+def vectorize_scene_table(scene: Scene, config: VectorizeConfig) -> tuple[dict[str, np.ndarray],
+                                                                           dict[str, np.ndarray], int]:
+    """The samples of one scene with the map as a table (`--map-layout table`): the samples' stored columns
+    (`stored_columns(config, "table")`: `map_segment` instead of the map arrays), the scene's map table (the
+    segments any sample uses, in map order, world frame: `segment_columns(config)`), and the skipped-target
+    count. `expand_map` gives back exactly the map columns `vectorize_scene` writes."""
+    targets, skipped = select_targets(scene, config)
+    spec, seg_spec = _stored(config), _segment_spec(config)
+    if len(targets) == 0:
+        return ({name: np.zeros((0, *shape), dtype) for name, (dtype, shape) in spec.items()},
+                {name: np.zeros((0, *shape), dtype) for name, (dtype, shape) in seg_spec.items()}, skipped)
+    segments: dict[str, np.ndarray] = {}
+    out = _samples(scene, targets, config, segments)
+    return ({name: np.ascontiguousarray(out[name], dtype=dtype) for name, (dtype, _) in spec.items()},
+            {name: np.ascontiguousarray(segments[name], dtype=dtype) for name, (dtype, _) in seg_spec.items()},
+            skipped)
+
+
+def expand_map(rows: np.ndarray, origin_x: np.ndarray, origin_y: np.ndarray, origin_heading: np.ndarray,
+               segments: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The per-sample map columns (map_xy, map_dir, map_valid, map_type, map_feature_id) of K samples from a map
+    table: rows (K, M) the table rows each sample uses (-1: padding), the samples' frames (origin_* columns) and
+    the table (`segment_columns`: xy, valid, prev_xy, has_prev, type, feature_id). Bit for bit what
+    `vectorize_scene` writes (tested)."""
+    k, m = rows.shape
+    p = segments["valid"].shape[1] if segments["valid"].ndim == 2 else 0
+    heading = np.asarray(origin_heading, np.float64)
+    out = {"map_xy": np.empty((k, m, p, 2), np.float32), "map_dir": np.empty((k, m, p, 2), np.float32),
+           "map_valid": np.empty((k, m, p), np.bool_), "map_type": np.empty((k, m), np.int8),
+           "map_feature_id": np.empty((k, m), np.int64)}
+    seg = {name: np.ascontiguousarray(segments[name]) for name in ("xy", "valid", "prev_xy", "has_prev", "type",
+                                                                    "feature_id")}
+    _kernels.expand_segments(seg["xy"], seg["valid"], seg["prev_xy"], seg["has_prev"], seg["type"],
+                             seg["feature_id"], np.ascontiguousarray(rows), np.ascontiguousarray(origin_x, np.float64),
+                             np.ascontiguousarray(origin_y, np.float64), np.cos(heading), np.sin(heading),
+                             out["map_xy"], out["map_dir"], out["map_valid"], out["map_type"], out["map_feature_id"])
+    return out
+
+
 @functools.lru_cache(maxsize=16)
 def _columns(config: VectorizeConfig) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
     """`columns(config)`, computed once per config (it is needed for every scene)."""
     return columns(config)
+
+
+@functools.lru_cache(maxsize=16)
+def _stored(config: VectorizeConfig) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    return stored_columns(config, "table")
+
+
+@functools.lru_cache(maxsize=16)
+def _segment_spec(config: VectorizeConfig) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    return segment_columns(config)
 
 
 def _window(scene: Scene, start: int, length: int) -> tuple[np.ndarray, np.ndarray]:
@@ -123,11 +172,13 @@ def _window_of(start: int, length: int, num_steps: int) -> tuple[np.ndarray, np.
     return steps, exists
 
 
-def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig) -> dict[str, np.ndarray]:
+def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig,
+             segments: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """The columns of the samples of targets t (K,) (see `vectorize_scene`), written by the numba kernels of
-    `_kernels` in their final dtypes. The plain-numpy statement of the same rules (dense `MapSegments`,
-    `segment_distances` for every segment) is tests/_support/vectorize_reference_samples.py; both give the same
-    bytes."""
+    `_kernels` in their final dtypes. With `segments` (a dict, filled here) the map goes into it as a table
+    instead (`vectorize_scene_table`): the samples get `map_segment`, not the map arrays. The plain-numpy
+    statement of the same rules (dense `MapSegments`, `segment_distances` for every segment) is
+    tests/_support/vectorize_reference_samples.py; both give the same bytes."""
     tr = scene.tracks
     cur = scene.current_index
     k = len(t)
@@ -192,13 +243,27 @@ def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig) -> dict[str, np.
     qy = oy + (sin_h * off[0] + cos_h * off[1])
     chosen = np.empty((k, m_cap), np.int64)
     cnt = _kernels.nearest_segments(m.point_offsets, pts, feat, first, length, geometry, qx, qy, m_cap, chosen)
-    map_xy, map_dir = np.empty((k, m_cap, p_cap, 2), np.float32), np.empty((k, m_cap, p_cap, 2), np.float32)
-    map_valid = np.empty((k, m_cap, p_cap), np.bool_)
-    map_type, map_id = np.empty((k, m_cap), np.int8), np.empty((k, m_cap), np.int64)
-    _kernels.gather_segments(m.point_offsets, pts, feat, first, length, prev, chosen, cnt, ox, oy, cos_h, sin_h,
-                             m.polyline_type, m.ids, map_xy, map_dir, map_valid, map_type, map_id)
-    out["map_xy"], out["map_dir"], out["map_valid"] = map_xy, map_dir, map_valid
-    out["map_type"], out["map_feature_id"] = map_type, map_id
+    if segments is not None:
+        used = np.unique(chosen[:, :cnt])  # every segment a sample uses, in map order
+        rows = np.full((k, m_cap), -1, np.int32)
+        rows[:, :cnt] = np.searchsorted(used, chosen[:, :cnt])
+        out["map_segment"] = rows
+        u = len(used)
+        seg_xy, seg_valid = np.empty((u, p_cap, 2)), np.empty((u, p_cap), np.bool_)
+        seg_prev, seg_has_prev = np.empty((u, 2)), np.empty(u, np.bool_)
+        _kernels.segment_rows(m.point_offsets, pts, feat, first, length, prev, used, seg_xy, seg_valid, seg_prev,
+                              seg_has_prev)
+        segments.update({"scenario_id": np.full(u, scene.scenario_id), "segment": np.arange(u, dtype=np.int32),
+                         "feature_id": m.ids[feat[used]], "type": m.polyline_type[feat[used]], "xy": seg_xy,
+                         "valid": seg_valid, "prev_xy": seg_prev, "has_prev": seg_has_prev})
+    else:
+        map_xy, map_dir = np.empty((k, m_cap, p_cap, 2), np.float32), np.empty((k, m_cap, p_cap, 2), np.float32)
+        map_valid = np.empty((k, m_cap, p_cap), np.bool_)
+        map_type, map_id = np.empty((k, m_cap), np.int8), np.empty((k, m_cap), np.int64)
+        _kernels.gather_segments(m.point_offsets, pts, feat, first, length, prev, chosen, cnt, ox, oy, cos_h, sin_h,
+                                 m.polyline_type, m.ids, map_xy, map_dir, map_valid, map_type, map_id)
+        out["map_xy"], out["map_dir"], out["map_valid"] = map_xy, map_dir, map_valid
+        out["map_type"], out["map_feature_id"] = map_type, map_id
 
     # Traffic lights: lanes with a signal observed during the history, nearest stop point first.
     sig, l_cap = scene.signals, cfg.max_signals
@@ -209,7 +274,8 @@ def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig) -> dict[str, np.
     return out
 
 
-__all__ = ["MapSegments", "ObjectType", "select_targets", "to_agent_frame", "to_world_frame", "vectorize_scene"]
+__all__ = ["MapSegments", "ObjectType", "select_targets", "to_agent_frame", "to_world_frame", "vectorize_scene",
+           "vectorize_scene_table", "expand_map", "PER_SAMPLE_MAP"]
 
 
 def kernels_in_cache() -> bool:
