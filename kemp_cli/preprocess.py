@@ -37,7 +37,8 @@ _TYPES = [t.name.lower() for t in ObjectType if t != ObjectType.UNSET]
 
 # The shared options (`_shared_options`), split into the two objects they build: how vectors are cut, and how
 # the conversion runs and writes. Every command builds both the same way.
-_CONVERSION = ("fmt", "compression", "overwrite", "skip_corrupt", "workers", "resume", "executor", "address")
+_CONVERSION = ("fmt", "compression", "map_layout", "overwrite", "skip_corrupt", "workers", "resume", "executor",
+               "address")
 # What each command does with the rest: how much it prints, and where.
 _OUTPUT = ("quiet", "progress", "json_path")
 
@@ -88,6 +89,11 @@ def _shared_options(f):
                      help="Codec of the shards and tracks tables (default: the format's: parquet zstd, arrow lz4, "
                           "npz deflate). parquet: zstd, lz4, snappy, none; arrow: lz4, zstd, none (uncompressed "
                           "record batches are read straight from the memory-mapped file); npz: deflate, none."),
+        click.option("--map-layout", type=click.Choice(["samples", "table"]), default="samples", show_default=True,
+                     help="Where each sample's map lives: samples (its map_* arrays in every sample; schema "
+                          "version 2), or table (each scenario's map segments once, in maps/, world frame, and "
+                          "each sample the rows it uses: far smaller and faster to write with many targets; "
+                          "schema version 3; parquet or arrow). kemp's readers give the same arrays from both."),
         overwrite_option("Replace an existing shard folder (only a kemp shard folder is ever replaced)."),
         click.option("--skip-corrupt", is_flag=True,
                      help="Skip corrupt or truncated records (and report how many) instead of stopping."),

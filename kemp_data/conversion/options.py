@@ -14,6 +14,7 @@ from typing import Any
 
 from kemp_data.conversion.executors import EXECUTORS
 from kemp_data.conversion.results import ConversionError
+from kemp_data.shards.schema import MAP_LAYOUTS
 from kemp_data.shards.writer import FORMATS, resolve_compression
 
 __all__ = ["ConversionOptions", "options_from"]
@@ -31,6 +32,9 @@ class ConversionOptions:
     executor: "local" (worker processes) or "ray" (a local Ray instance, or the cluster at `address`).
     records_per_shard: cut large files into shards of at most that many records (readers that can cut a file:
         WOMD); None or 0: one shard per file (or per group of files).
+    map_layout: "samples" (each sample holds its map arrays; schema version 2) or "table" (each scenario's map
+        segments once, in maps/, and each sample the rows it uses; version 3; Parquet or Arrow IPC). kemp's
+        readers give the same arrays from both (docs/shards.md#map-layout).
     """
 
     fmt: str = "parquet"
@@ -42,6 +46,7 @@ class ConversionOptions:
     executor: str = "local"
     address: str | None = None
     records_per_shard: int | None = None
+    map_layout: str = "samples"
 
     def __post_init__(self) -> None:
         if self.fmt not in FORMATS:
@@ -50,6 +55,11 @@ class ConversionOptions:
             resolve_compression(self.fmt, self.compression)
         except ValueError as exc:
             raise ConversionError(str(exc)) from None
+        if self.map_layout not in MAP_LAYOUTS:
+            raise ConversionError(f"unknown map layout {self.map_layout!r} (choose from {', '.join(MAP_LAYOUTS)})")
+        if self.map_layout == "table" and self.fmt == "npz":
+            raise ConversionError("--map-layout table needs --format parquet or arrow (npz shards hold the map in "
+                                  "every sample)")
         if self.executor not in EXECUTORS:
             raise ConversionError(f"unknown executor {self.executor!r} (choose from {', '.join(EXECUTORS)})")
         if self.workers < 1:

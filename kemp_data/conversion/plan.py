@@ -24,7 +24,7 @@ from kemp_data.io.fs import InputPath, as_input, expand_url, folder_files, input
 from kemp_data.io.tfrecord import ReadStats, Span
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import samples_file, tracks_file
-from kemp_data.shards.schema import SCHEMA_VERSION
+from kemp_data.shards.schema import schema_version
 from kemp_data.vectorize.config import VectorizeConfig
 
 
@@ -107,6 +107,7 @@ class Job:
     staging: str
     grouped: bool
     compression: str | None = None  # a codec of writer.COMPRESSIONS[fmt]; None: the format's default
+    map_layout: str = "samples"  # or "table": the map in maps/, once per scenario
 
 
 def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str, Any],
@@ -114,7 +115,8 @@ def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str
     """A hash of everything the output depends on: inputs (absolute path or URL, size, the span of a cut
     file), dataset, format, options, kemp version."""
     spec = {
-        "schema_version": SCHEMA_VERSION, "kemp_version": __version__, "dataset": dataset, "format": fmt,
+        "schema_version": schema_version(extra.get("map_layout", "samples")), "kemp_version": __version__,
+        "dataset": dataset, "format": fmt,
         "config": config.to_dict(), "extra": extra,
         "shards": [[[input_identity(as_input(p)), input_size(as_input(p))] for p in t.files]
                    + ([[t.span.start, t.span.end]] if t.span is not None else []) for t in tasks],

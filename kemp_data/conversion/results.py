@@ -55,6 +55,17 @@ class SourceResult:
     span: tuple[int, int] | None = None  # the byte range of `path` the shard holds, when files are cut
     version: str | None = None  # of `path` when it was read (single-input shards; done-files only)
     skips: list[list[Any]] = field(default_factory=list)  # [input, byte offset or None, why] of skipped records
+    maps_file: str = ""  # the shard's map table (map layout "table"); "" if none
+    maps_bytes: int = 0
+    maps_crc32c: str = ""
+
+    def files(self) -> list[tuple[str, int, str]]:
+        """(relative path, bytes, CRC-32C) of each file of the shard: samples, tracks table, map table if any."""
+        out = [(self.shard, self.shard_bytes, self.shard_crc32c), (self.tracks_file, self.tracks_bytes,
+                                                                   self.tracks_crc32c)]
+        if self.maps_file:
+            out.append((self.maps_file, self.maps_bytes, self.maps_crc32c))
+        return out
 
     def input_files(self) -> list[InputFile]:
         """Every input of the shard, with what was recorded of it."""
@@ -93,7 +104,7 @@ class ConversionSummary:
 
     @property
     def bytes_written(self) -> int:
-        return sum(s.shard_bytes + s.tracks_bytes for s in self.sources)
+        return sum(s.shard_bytes + s.tracks_bytes + s.maps_bytes for s in self.sources)
 
     @property
     def bytes_read(self) -> int:

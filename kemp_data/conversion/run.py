@@ -41,7 +41,7 @@ from kemp_data.conversion.staging import (
 )
 from kemp_data.conversion.worker import write_shard
 from kemp_data.io.fs import is_url
-from kemp_data.shards.manifest import SAMPLES_DIR, TRACKS_DIR
+from kemp_data.shards.manifest import MAPS_DIR, SAMPLES_DIR, TRACKS_DIR
 from kemp_data.vectorize.config import VectorizeConfig
 
 
@@ -73,7 +73,8 @@ def convert(
         if value < 1:  # a 0-size array column: Arrow's fixed-size lists cannot hold one
             raise ConversionError(f"--{option} must be >= 1, not {value}")
     extra = {**(extra_manifest or {}), "compression": compression,
-             **({"records_per_shard": records_per_shard} if records_per_shard else {})}
+             **({"records_per_shard": records_per_shard} if records_per_shard else {}),
+             **({"map_layout": opts.map_layout} if opts.map_layout != "samples" else {})}
     files = expand_inputs(inputs, patterns)
     if group is not None and any(is_url(f) for f in files):
         raise ConversionError(f"{next(f for f in files if is_url(f))}: URL inputs are read for WOMD TFRecords; "
@@ -107,7 +108,7 @@ def convert(
             for stale in staging_dirs(out):
                 if stale != continue_from:
                     shutil.rmtree(stale)  # only reached with --overwrite
-            for sub in (DONE_DIR, SAMPLES_DIR, TRACKS_DIR):
+            for sub in (DONE_DIR, SAMPLES_DIR, TRACKS_DIR) + ((MAPS_DIR,) if opts.map_layout == "table" else ()):
                 (staging / sub).mkdir(parents=True, exist_ok=True)
             for tmp in staging.rglob(".*.tmp-*"):
                 tmp.unlink()  # what a killed run was writing
@@ -115,7 +116,7 @@ def convert(
             kept = kept_shards(staging, tasks, changed) if continue_from is not None else {}
             summary.resumed_shards, summary.changed_inputs = len(kept), changed
             job = Job(dataset=dataset, reader=reader, config=config, fmt=fmt, staging=str(staging),
-                      grouped=group is not None, compression=compression)
+                      grouped=group is not None, compression=compression, map_layout=opts.map_layout)
             todo = [t for t in tasks if t.index not in kept]
             try:
                 results = run_tasks(job, todo, workers, executor, address, progress,

@@ -24,8 +24,8 @@ from kemp_data.conversion.plan import ShardTask
 from kemp_data.conversion.results import ConversionError, ConversionSummary, InputFile, SourceResult
 from kemp_data.io.atomic import write_failure_reason
 from kemp_data.io.fs import RemoteError, as_input, input_crc32c, input_version, is_url
-from kemp_data.shards.manifest import MANIFEST, SAMPLES_DIR, TRACKS_DIR, crc32c_file
-from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, columns
+from kemp_data.shards.manifest import MANIFEST, MAPS_DIR, SAMPLES_DIR, TRACKS_DIR, crc32c_file, entry_files
+from kemp_data.shards.schema import SCHEMA_NAME, columns, schema_version
 from kemp_data.vectorize.config import VectorizeConfig
 
 LOCK = ".kemp-lock"
@@ -153,8 +153,8 @@ def verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
     results = []
     sources = manifest["sources"]
     for sh in manifest["shards"]:
-        for fname, key in ((sh["file"], "crc32c"), (sh["tracks_file"], "tracks_crc32c")):
-            if not (out / fname).is_file() or crc32c_file(out / fname) != sh[key]:
+        for fname, _, crc, _ in entry_files(sh):
+            if not (out / fname).is_file() or crc32c_file(out / fname) != crc:
                 raise ConversionError(f"{out / fname}: missing or does not match its manifest entry (CRC-32C); "
                                       "pass --overwrite to convert again")
         srcs = sources[sh["source"]: sh["source"] + sh["num_sources"]]
@@ -169,7 +169,8 @@ def verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
             shard=sh["file"], shard_bytes=sh["bytes"], shard_crc32c=sh["crc32c"], tracks_file=sh["tracks_file"],
             tracks_bytes=sh["tracks_bytes"], tracks_crc32c=sh["tracks_crc32c"], payload_format=first.payload_format,
             inputs=inputs if sh["num_sources"] > 1 or manifest.get("grouped") else [], span=first.span,
-            skips=[list(k) for k in sh.get("skipped", [])]))
+            skips=[list(k) for k in sh.get("skipped", [])],
+            **{k: sh[k] for k in ("maps_file", "maps_bytes", "maps_crc32c") if k in sh}))
     return results
 
 
@@ -200,8 +201,7 @@ def kept_shards(staging: Path, tasks: Sequence[ShardTask],
         except (OSError, ValueError, TypeError, KeyError):
             continue  # not finished (or its record is damaged): convert it again
         ok = all((staging / f).is_file() and (staging / f).stat().st_size == size and crc32c_file(staging / f) == crc
-                 for f, size, crc in ((result.shard, result.shard_bytes, result.shard_crc32c),
-                                      (result.tracks_file, result.tracks_bytes, result.tracks_crc32c)))
+                 for f, size, crc in result.files())
         if ok and result.shard == task.name:
             stale = [f.path for f in result.input_files() if input_changed(f)]
             if stale:
@@ -222,15 +222,18 @@ def commit(out: Path, staging: Path, summary: ConversionSummary, config: Vectori
     if old_manifest.exists():
         old_manifest.unlink()  # from here the folder is visibly incomplete until the new manifest lands
     # The previous shards: this layout's, and a schema-version-1 folder's (files at the top).
-    for pattern in [f"{sub}/part-*-of-*" for sub in (SAMPLES_DIR, TRACKS_DIR)] + ["part-*-of-*", "tracks-*-of-*"]:
+    subs = (SAMPLES_DIR, TRACKS_DIR, MAPS_DIR)
+    for pattern in [f"{sub}/part-*-of-*" for sub in subs] + ["part-*-of-*", "tracks-*-of-*"]:
         for old in out.glob(pattern):
             if old.is_file():
                 old.unlink()
-    for sub in (SAMPLES_DIR, TRACKS_DIR):
+    with contextlib.suppress(OSError):
+        (out / MAPS_DIR).rmdir()  # a previous table-layout folder's, now empty
+    for sub in subs[:2] + ((MAPS_DIR,) if any(src.maps_file for src in summary.sources) else ()):
         (out / sub).mkdir(exist_ok=True)
     for src in summary.sources:
-        os.replace(staging / src.shard, out / src.shard)
-        os.replace(staging / src.tracks_file, out / src.tracks_file)
+        for rel, _, _ in src.files():
+            os.replace(staging / rel, out / rel)
     os.replace(staging / MANIFEST, out / MANIFEST)
     shutil.rmtree(staging)
 
@@ -244,7 +247,7 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
         n += len(s.inputs) or 1
     return {
         "schema": SCHEMA_NAME,
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": schema_version(extra.get("map_layout", "samples")),
         "kemp_version": __version__,
         "dataset": summary.dataset,
         "format": summary.format,
@@ -257,6 +260,8 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
                     "scenarios": s.scenarios, "samples": s.samples,
                     "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,
                     "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c,
+                    **({"maps_file": s.maps_file, "maps_bytes": s.maps_bytes, "maps_crc32c": s.maps_crc32c}
+                       if s.maps_file else {}),
                     **({"skipped": s.skips} if s.skips else {})}
                    for i, s in enumerate(summary.sources)],
         "totals": {"scenarios": summary.scenarios, "samples": summary.samples,

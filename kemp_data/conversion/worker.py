@@ -22,10 +22,10 @@ from kemp_data.conversion.results import InputFile, SourceResult
 from kemp_data.conversion.staging import done_file, writing
 from kemp_data.io.fs import as_input, input_size, input_version
 from kemp_data.io.tfrecord import ReadStats
-from kemp_data.shards.manifest import crc32c_file
+from kemp_data.shards.manifest import crc32c_file, maps_file
 from kemp_data.shards.tracks import TracksWriter
 from kemp_data.shards.writer import ShardWriter
-from kemp_data.vectorize.sample import vectorize_scene
+from kemp_data.vectorize.sample import vectorize_scene, vectorize_scene_table
 
 _progress_queue: Any = None  # set in worker processes by init_worker
 
@@ -89,6 +89,14 @@ class Reporter:
             self.sink(self.key, nbytes, scenarios)
 
 
+def _maps_entry(job: Job, staging: Path, task: ShardTask) -> dict[str, Any]:
+    """The map table's part of a shard's result (map layout "table"; nothing otherwise)."""
+    if job.map_layout != "table":
+        return {}
+    rel = maps_file(task.name)
+    return {"maps_file": rel, "maps_bytes": (staging / rel).stat().st_size, "maps_crc32c": crc32c_file(staging / rel)}
+
+
 def finish_shard(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, samples: int,
             skipped_targets: int, skips: list[list[Any]]) -> SourceResult:
     staging = Path(job.staging)
@@ -101,7 +109,7 @@ def finish_shard(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: 
         tracks_file=task.tracks, tracks_bytes=(staging / task.tracks).stat().st_size,
         tracks_crc32c=crc32c_file(staging / task.tracks), payload_format=first.payload_format,
         inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
-        version=first.version if len(inputs) == 1 else None, skips=skips,
+        version=first.version if len(inputs) == 1 else None, skips=skips, **_maps_entry(job, staging, task),
     )
     if not driver_alive():  # the driver was killed: this shard must not count as done in a folder nobody holds
         os._exit(70)
@@ -122,8 +130,10 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
     inputs: list[InputFile] = []
     skips: list[list[Any]] = []
     with writing(staging / task.name):
-        with ShardWriter(staging / task.name, job.config, job.fmt, compression=job.compression) as writer, \
-                TracksWriter(staging / task.tracks, job.compression) as twriter:
+        table = job.map_layout == "table"
+        with ShardWriter(staging / task.name, job.config, job.fmt, compression=job.compression,
+                         map_layout=job.map_layout, maps_path=staging / maps_file(task.name) if table else None
+                         ) as writer, TracksWriter(staging / task.tracks, job.compression) as twriter:
             for name in task.files:
                 path = as_input(name)
                 version = input_version(path)  # before reading: a change while it is read is noticed later
@@ -132,8 +142,12 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                 start = span.start if span is not None else 0
                 scenes = job.reader(path, stats, span) if span is not None else job.reader(path, stats)
                 for scene in scenes:
-                    batch, skipped = vectorize_scene(scene, job.config)
-                    writer.write(batch)
+                    if table:
+                        batch, segments, skipped = vectorize_scene_table(scene, job.config)
+                        writer.write(batch, segments)
+                    else:
+                        batch, skipped = vectorize_scene(scene, job.config)
+                        writer.write(batch)
                     twriter.write_scene(scene)
                     scenarios += 1
                     samples += len(batch["track_id"])

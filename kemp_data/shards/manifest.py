@@ -6,8 +6,10 @@ A shard folder (schema version 2) holds exactly this at its top::
     OUT/samples/part-00003-of-00016.<ext>             one row per sample (ext: parquet, arrow or npz)
     OUT/tracks/part-00003-of-00016.<parquet|arrow>    one row per scenario: its ground-truth tracks
 
-so `OUT/samples` and `OUT/tracks` are each one table that any Parquet / Arrow tool reads as a dataset. The
-manifest lists every file with its size in bytes and its CRC-32C; `verify_file` checks a file against them.
+so `OUT/samples` and `OUT/tracks` are each one table that any Parquet / Arrow tool reads as a dataset. A folder of
+map layout "table" (schema version 3) also has `OUT/maps/part-00003-of-00016.<parquet|arrow>`, the map table of
+shard 3 (one row per map segment). The manifest lists every file with its size in bytes and its CRC-32C;
+`verify_file` checks a file against them.
 Version-1 folders (files at the top, flat list columns) are refused with a pointer to `kemp-shards upgrade`.
 """
 
@@ -22,11 +24,12 @@ from typing import Any
 
 import google_crc32c
 
-from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION
+from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, SCHEMA_VERSIONS, schema_version
 
 MANIFEST = "manifest.json"
 SAMPLES_DIR = "samples"
 TRACKS_DIR = "tracks"
+MAPS_DIR = "maps"
 EXTENSION = {"parquet": ".parquet", "npz": ".npz", "arrow": ".arrow"}
 
 
@@ -51,6 +54,27 @@ def tracks_file(index: int, total: int, fmt: str) -> str:
     return f"{TRACKS_DIR}/{part_name(index, total, '.arrow' if fmt == 'arrow' else '.parquet')}"
 
 
+def maps_file(samples: str) -> str:
+    """The map table of the shard whose samples file is `samples` (map layout "table"):
+    `samples/part-00003-of-00016.parquet` → `maps/part-00003-of-00016.parquet`."""
+    return f"{MAPS_DIR}/{Path(samples).name}"
+
+
+def map_layout(manifest: dict[str, Any]) -> str:
+    """The folder's map layout: "table" (schema version 3) or "samples"."""
+    return str(manifest.get("map_layout", "samples"))
+
+
+def entry_files(shard: dict[str, Any]) -> list[tuple[str, int, str, str]]:
+    """(relative path, bytes, CRC-32C, kind) of each file of one manifest shard entry: its samples, its tracks
+    table and, with the table layout, its map table (kinds "samples", "tracks", "maps")."""
+    out = [(shard["file"], shard["bytes"], shard["crc32c"], "samples"),
+           (shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"], "tracks")]
+    if "maps_file" in shard:
+        out.append((shard["maps_file"], shard["maps_bytes"], shard["maps_crc32c"], "maps"))
+    return out
+
+
 def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
     """The folder's manifest, after checking that it is one this kemp reads (schema name and version)."""
     path = Path(folder) / MANIFEST
@@ -68,10 +92,18 @@ def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
         raise ShardError(f"{folder}: a shard folder of schema version 1 (kemp 0.1; files at the top of the folder, "
                          f"flat list columns); this kemp reads version {SCHEMA_VERSION}: convert it with "
                          f"`kemp-shards upgrade {folder} --out NEW_FOLDER`")
-    if version != SCHEMA_VERSION:
-        raise ShardError(f"{path}: schema version {version!r}, this kemp reads version {SCHEMA_VERSION}")
-    if not isinstance(manifest.get("shards"), list):
+    if version not in SCHEMA_VERSIONS:
+        raise ShardError(f"{path}: schema version {version!r}, this kemp reads versions "
+                         f"{' and '.join(map(str, SCHEMA_VERSIONS))}")
+    layout = manifest.get("map_layout", "samples")
+    if layout not in ("samples", "table") or schema_version(layout) != version:
+        raise ShardError(f"{path}: map layout {layout!r} with schema version {version!r}: not a folder this kemp "
+                         f"wrote")
+    shards = manifest.get("shards")
+    if not isinstance(shards, list):
         raise ShardError(f"{path}: no list of shards")
+    if layout == "table" and not all(isinstance(s, dict) and "maps_file" in s for s in shards):
+        raise ShardError(f"{path}: map layout 'table' but a shard without its map table (maps_file)")
     return manifest
 
 
@@ -88,10 +120,9 @@ def crc32c_file(path: str | os.PathLike[str]) -> str:
 
 
 def file_entries(manifest: dict[str, Any]) -> Iterator[tuple[str, int, str, str]]:
-    """(relative path, bytes, CRC-32C, kind) of every file the manifest lists, kind "samples" or "tracks"."""
+    """(relative path, bytes, CRC-32C, kind) of every file the manifest lists (`entry_files` of each shard)."""
     for shard in manifest["shards"]:
-        yield shard["file"], shard["bytes"], shard["crc32c"], "samples"
-        yield shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"], "tracks"
+        yield from entry_files(shard)
 
 
 def check_size(folder: str | os.PathLike[str], rel: str, size: int) -> Path:

@@ -12,8 +12,16 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
-from kemp_data.shards.manifest import MANIFEST, ShardError, check_size, read_manifest, verify_file
-from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, shape_of
+from kemp_data.shards.manifest import MANIFEST, ShardError, check_size, map_layout, read_manifest, verify_file
+from kemp_data.shards.schema import (
+    COLUMNS,
+    SCHEMA_NAME,
+    SCHEMA_VERSION,
+    SCHEMA_VERSIONS,
+    TABLE_SCHEMA_VERSION,
+    shape_of,
+)
+from kemp_data.vectorize.columns import PER_SAMPLE_MAP
 
 __all__ = ["MANIFEST", "ShardError", "iter_batches", "read_all", "read_manifest", "shard_files"]
 
@@ -75,15 +83,23 @@ def _parquet_error(path: Path, exc: BaseException) -> ShardError:
     return ShardError(f"{path}: not a readable Parquet shard file (damaged or truncated?): {_first_line(exc)}")
 
 
-def _check_schema_metadata(path: Path, schema: pa.Schema) -> None:
-    """The file's own schema metadata names this kemp's schema and version (a file of another program or
-    version is refused, as its manifest would be)."""
+def _check_arrow_magic(path: Path, source: pa.MemoryMappedFile) -> None:
+    """pyarrow checks only the magic at the end of an Arrow IPC file; check the one at the start too."""
+    if source.size() < len(_ARROW_MAGIC) or source.read_at(len(_ARROW_MAGIC), 0) != _ARROW_MAGIC:
+        raise ShardError(f"{path}: not a readable Arrow IPC shard file (corrupt or truncated?): "
+                         f"no {_ARROW_MAGIC.decode()} magic at the start")
+
+
+def _check_schema_metadata(path: Path, schema: pa.Schema, version_wanted: int | None = None) -> None:
+    """The file's own schema metadata names this kemp's schema and a version it reads (`version_wanted`, the
+    folder's, when given): a file of another program or version is refused, as its manifest would be."""
     meta = schema.metadata or {}
     name = meta.get(b"kemp_schema", b"").decode(errors="replace") or None
     version = meta.get(b"kemp_schema_version", b"").decode(errors="replace") or None
-    if name != SCHEMA_NAME or version != str(SCHEMA_VERSION):
+    wanted = (version_wanted,) if version_wanted is not None else SCHEMA_VERSIONS
+    if name != SCHEMA_NAME or version not in {str(v) for v in wanted}:
         raise ShardError(f"{path}: schema {name!r} version {version!r}, this kemp reads {SCHEMA_NAME!r} version "
-                         f"{SCHEMA_VERSION}")
+                         f"{' or '.join(map(str, wanted))}")
 
 
 def _iter_arrow_file(path: Path, batch_size: int,
@@ -96,14 +112,11 @@ def _iter_arrow_file(path: Path, batch_size: int,
         raise _arrow_error(path, exc) from exc
     try:
         try:
-            # pyarrow checks only the magic at the end of the file; check the one at the start too.
-            if source.size() < len(_ARROW_MAGIC) or source.read_at(len(_ARROW_MAGIC), 0) != _ARROW_MAGIC:
-                raise ShardError(f"{path}: not a readable Arrow IPC shard file (corrupt or truncated?): "
-                                 f"no {_ARROW_MAGIC.decode()} magic at the start")
+            _check_arrow_magic(path, source)
             schema = ipc.open_file(source).schema
         except (OSError, pa.ArrowException) as exc:
             raise _arrow_error(path, exc) from exc
-        _check_schema_metadata(path, schema)
+        _check_schema_metadata(path, schema, SCHEMA_VERSION)
         names = None
         options = None
         if columns:
@@ -141,7 +154,7 @@ def _iter_parquet_file(path: Path, batch_size: int,
     """Batches of a Parquet shard, one row group at a time, every page's CRC checked as it is read."""
     try:
         pf = pq.ParquetFile(path, page_checksum_verification=True)
-        _check_schema_metadata(path, pf.schema_arrow)
+        _check_schema_metadata(path, pf.schema_arrow, SCHEMA_VERSION)
         names = [n for n in dict.fromkeys(columns) if n in pf.schema_arrow.names] if columns else None
         for batch in pf.iter_batches(batch_size=batch_size, columns=names):
             yield _arrow_to_numpy(batch)
@@ -158,6 +171,139 @@ def _read_npz(path: Path, columns: Sequence[str] | None) -> dict[str, np.ndarray
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ShardError(f"{path}: not a readable NPZ shard file (damaged or truncated?): {_first_line(exc)}") \
             from exc
+
+
+class _Groups:
+    """The row groups (Parquet) or record batches (Arrow IPC) of one table file, read one at a time."""
+
+    def __init__(self, path: Path, version: int) -> None:
+        self.path = path
+        self._source: pa.MemoryMappedFile | None = None
+        self._pf: pq.ParquetFile | None = None
+        self._ipc: ipc.RecordBatchFileReader | None = None
+        self._names: list[str] | None = None
+        try:
+            if path.suffix == ".arrow":
+                self._source = pa.memory_map(str(path))
+                _check_arrow_magic(path, self._source)
+                self.schema = ipc.open_file(self._source).schema
+            else:
+                self._pf = pq.ParquetFile(path, page_checksum_verification=True)
+                self.schema = self._pf.schema_arrow
+        except (OSError, pa.ArrowException) as exc:
+            self.close()
+            raise self._error(exc) from exc
+        _check_schema_metadata(path, self.schema, version)
+
+    def _error(self, exc: BaseException) -> ShardError:
+        return (_arrow_error if self.path.suffix == ".arrow" else _parquet_error)(self.path, exc)
+
+    def select(self, names: Sequence[str]) -> None:
+        """Read only these columns (those the file has), in this order."""
+        self._names = [n for n in dict.fromkeys(names) if self.schema.get_field_index(n) >= 0]
+        if self._source is not None:
+            fields = sorted(self.schema.get_field_index(n) for n in self._names)
+            try:
+                self._ipc = ipc.open_file(self._source, options=ipc.IpcReadOptions(included_fields=fields))
+            except (OSError, pa.ArrowException) as exc:
+                raise self._error(exc) from exc
+
+    def __len__(self) -> int:
+        if self._pf is not None:
+            return int(self._pf.num_row_groups)
+        assert self._ipc is not None
+        return int(self._ipc.num_record_batches)
+
+    def read(self, i: int) -> dict[str, np.ndarray]:
+        assert self._names is not None
+        try:
+            if self._pf is not None:
+                return _arrow_to_numpy(self._pf.read_row_group(i, columns=self._names))
+            assert self._ipc is not None
+            batch = self._ipc.get_batch(i)
+            batch.validate()
+            return _arrow_to_numpy(batch.select(self._names))
+        except (OSError, pa.ArrowException) as exc:
+            raise self._error(exc) from exc
+
+    def close(self) -> None:
+        if self._source is not None:
+            self._source.close()
+
+
+_FRAME = ("origin_x", "origin_y", "origin_heading")
+_SEGMENT_READ = ("scenario_id", "xy", "valid", "prev_xy", "has_prev", "type", "feature_id")
+
+
+def expand_group(samples: dict[str, np.ndarray], segments: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+    """The per-sample map columns of one row group of a table-layout shard: its samples (scenario_id,
+    map_segment, origin_*) and the segments of the same scenes (their map table's row group)."""
+    seg_ids = segments["scenario_id"]
+    n = len(seg_ids)
+    starts = {}
+    if n:
+        first = np.flatnonzero(np.r_[True, seg_ids[1:] != seg_ids[:-1]])
+        starts = dict(zip(seg_ids[first].tolist(), first.tolist(), strict=True))
+    ids = samples["scenario_id"]
+    local = samples["map_segment"]
+    rows = np.full(local.shape, -1, np.int64)
+    used = local >= 0
+    if used.any():
+        try:
+            base = np.array([starts[x] for x in ids.tolist()], np.int64)
+        except KeyError as exc:
+            raise ShardError(f"{where}: no map table rows for scenario {exc.args[0]!r} of its samples") from None
+        rows = np.where(used, local + base[:, None], -1)
+        if rows.max() >= n:
+            raise ShardError(f"{where}: a sample's map_segment points past its scenario's map table rows")
+    from kemp_data.vectorize.sample import expand_map  # (numba kernels: loaded only where a map is expanded)
+
+    return expand_map(rows, samples["origin_x"], samples["origin_y"], samples["origin_heading"], segments)
+
+
+def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int,
+                      columns: Sequence[str] | None) -> Iterator[dict[str, np.ndarray]]:
+    """Batches of a shard of map layout "table": each row group of its samples with the map table's row
+    group of the same scenes, the per-sample map columns computed from them (`expand_group`; `maps_path` None:
+    no map column is wanted). `columns` may also name the stored `map_segment`."""
+    wanted = list(dict.fromkeys(columns)) if columns else list(COLUMNS)
+    wanted = [n for n in wanted if n in COLUMNS or n == "map_segment"]
+    need_map = maps_path is not None and any(n in PER_SAMPLE_MAP for n in wanted)
+    stored = [n for n in wanted if n not in PER_SAMPLE_MAP]
+    extra = ["scenario_id", "map_segment", *_FRAME] if need_map else []
+    samples = _Groups(path, TABLE_SCHEMA_VERSION)
+    maps = _Groups(maps_path, TABLE_SCHEMA_VERSION) if need_map and maps_path is not None else None
+    try:
+        samples.select(stored + extra)
+        if maps is not None:
+            maps.select(_SEGMENT_READ)
+            if len(maps) != len(samples):
+                raise ShardError(f"{maps_path}: {len(maps)} row groups, its samples file {path} has {len(samples)}")
+        pending: list[dict[str, np.ndarray]] = []
+        rows = 0
+        for g in range(len(samples)):
+            part = samples.read(g)
+            if maps is not None:
+                part.update(expand_group(part, maps.read(g), f"{maps_path} (row group {g})"))
+            out = {n: part[n] for n in wanted if n in part}
+            pending.append(out)
+            rows += len(next(iter(out.values()))) if out else 0
+            while rows >= batch_size:
+                joined = _concat(pending)
+                yield {k: v[:batch_size] for k, v in joined.items()}
+                rest = {k: v[batch_size:] for k, v in joined.items()}
+                rows -= batch_size
+                pending = [rest] if rows else []
+        if rows:
+            yield _concat(pending)
+    finally:
+        samples.close()
+        if maps is not None:
+            maps.close()
+
+
+def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def iter_batches(
@@ -188,9 +334,14 @@ def iter_batches(
         if bad:
             raise ShardError(f"{folder}: no shard {bad[0]} (the folder has {len(entries)})")
         entries = [entries[i] for i in shards]
+    table = map_layout(manifest) == "table"
     for entry in entries:  # each file is checked just before it is read
         path = _checked(folder, entry["file"], entry["bytes"], entry["crc32c"], verify)
-        if path.suffix == ".parquet":
+        if table:
+            maps = (_checked(folder, entry["maps_file"], entry["maps_bytes"], entry["maps_crc32c"], verify)
+                    if not columns or any(n in PER_SAMPLE_MAP for n in columns) else None)
+            yield from _iter_table_shard(path, maps, batch_size, columns)
+        elif path.suffix == ".parquet":
             yield from _iter_parquet_file(path, batch_size, columns)
         elif path.suffix == ".arrow":
             yield from _iter_arrow_file(path, batch_size, columns)

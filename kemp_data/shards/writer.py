@@ -15,7 +15,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data.shards.manifest import EXTENSION
-from kemp_data.shards.schema import COLUMNS, arrow_schema, columns, shape_of
+from kemp_data.shards.schema import COLUMNS, MAP_LAYOUTS, arrow_schema, columns, maps_schema, shape_of
 from kemp_data.vectorize.config import VectorizeConfig
 
 FORMATS = tuple(EXTENSION)
@@ -137,78 +137,40 @@ def _float_encodings(schema: pa.Schema) -> dict[str, str]:
     return out
 
 
-class ShardWriter:
-    """Writes one shard. Use as a context manager: the file appears under its final name only on success."""
+class _TableFile:
+    """One Parquet or Arrow IPC file of `schema`, written under a temporary name (`finish` renames it)."""
 
-    def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
-                 compression: str | None = None) -> None:
-        self.compression = resolve_compression(fmt, compression)
+    def __init__(self, path: Path, schema: pa.Schema, fmt: str, compression: str) -> None:
         self.path = Path(path)
-        self.fmt = fmt
-        self.config = config
-        self.schema = arrow_schema(config)
-        self.rows = 0
-        self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        self._row_group_size = row_group_size
-        # Column arrays of the samples not written yet, one part per `write` (every format); turned into Arrow
-        # once per row group: one concatenation per column instead of a record batch per scene plus a copy
-        # to combine them.
-        self._parts: dict[str, list[np.ndarray]] = {name: [] for name in COLUMNS}
-        self._pending_rows = 0
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        self.schema = schema
         self._writer: pq.ParquetWriter | None = None
         self._ipc: ipc.RecordBatchFileWriter | None = None
         if fmt == "arrow":
             # IPC *file* format (Feather v2): a footer indexes the record batches, so readers can memory-map it
             # and read any batch alone. No threads: one shard is one worker's job.
-            self._ipc = ipc.new_file(str(self._tmp), self.schema, options=ipc.IpcWriteOptions(
-                compression=ipc_codec(self.compression), use_threads=False))
-        elif fmt == "parquet":
+            self._ipc = ipc.new_file(str(self.tmp), schema, options=ipc.IpcWriteOptions(
+                compression=ipc_codec(compression), use_threads=False))
+        else:
+            stats = [n for n in ("scenario_id", "track_id") if n in schema.names]
             self._writer = pq.ParquetWriter(
-                self._tmp, self.schema, **parquet_compression(self.compression),
-                use_dictionary=["scenario_id"], write_statistics=["scenario_id", "track_id"],
-                column_encoding=_float_encodings(self.schema), write_page_checksum=True,
+                self.tmp, schema, **parquet_compression(compression), use_dictionary=["scenario_id"],
+                write_statistics=stats, column_encoding=_float_encodings(schema), write_page_checksum=True,
             )
 
-    def write(self, batch: dict[str, np.ndarray]) -> None:
-        n = len(batch["track_id"])
-        if n == 0:
-            return
-        self.rows += n
-        for name in COLUMNS:
-            self._parts[name].append(batch[name])
-        self._pending_rows += n
-        if self.fmt != "npz" and self._pending_rows >= self._row_group_size:
-            self._flush()
-
-    def _take(self) -> dict[str, np.ndarray]:
-        parts, self._parts, self._pending_rows = self._parts, {name: [] for name in COLUMNS}, 0
-        return {name: p[0] if len(p) == 1 else np.concatenate(p) for name, p in parts.items()}
-
-    def _flush(self) -> None:
-        """Write what is pending, cut into runs of `row_group_size` rows (the last one shorter): Parquet row
-        groups, or one Arrow record batch each."""
-        if not self._pending_rows:
-            return
-        batch = to_arrow(self._take(), self.schema)
+    def write(self, batch: pa.RecordBatch, group: int) -> None:
+        """`batch` as row groups (record batches) of `group` rows, the last one shorter; an empty batch is one
+        empty group (so that two files' groups can stay aligned)."""
         if self._writer is not None:
-            self._writer.write_batch(batch, row_group_size=self._row_group_size)
+            self._writer.write_batch(batch, row_group_size=max(group, 1))
         elif self._ipc is not None:
-            for start in range(0, batch.num_rows, self._row_group_size):
-                self._ipc.write_batch(batch.slice(start, self._row_group_size))
+            for start in range(0, max(batch.num_rows, 1), group):
+                self._ipc.write_batch(batch.slice(start, group))
 
     def close(self) -> None:
-        """Finish the file and rename it to its final name."""
-        if self.fmt == "parquet":
-            self._flush()
-            assert self._writer is not None
-            self._writer.close()
-        elif self.fmt == "arrow":
-            self._flush()
-            assert self._ipc is not None
-            self._ipc.close()
-        else:
-            self._write_npz()
-        os.replace(self._tmp, self.path)
+        for writer in (self._writer, self._ipc):
+            if writer is not None:
+                writer.close()
 
     def abort(self) -> None:
         for writer in (self._writer, self._ipc):
@@ -217,6 +179,112 @@ class ShardWriter:
                     writer.close()
                 except Exception:  # cleaning up after the real error
                     pass
+        if self.tmp.exists():
+            self.tmp.unlink()
+
+
+class ShardWriter:
+    """Writes one shard. Use as a context manager: the file appears under its final name only on success.
+
+    With `map_layout="table"` (Parquet or Arrow IPC) it writes two files: the samples (`map_segment` instead of
+    the map arrays) and, at `maps_path`, the shard's map table; each `write` then takes the scene's segments
+    too. A row group (record batch) then holds whole scenes (at least `row_group_size` samples, the last one
+    fewer), and row group g of the map table holds the segments of exactly the scenes of the samples' group
+    g, so a reader takes one group of each."""
+
+    def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
+                 compression: str | None = None, map_layout: str = "samples",
+                 maps_path: Path | None = None) -> None:
+        self.compression = resolve_compression(fmt, compression)
+        self.path = Path(path)
+        self.fmt = fmt
+        self.config = config
+        self.map_layout = map_layout
+        self.schema = arrow_schema(config, map_layout)
+        self.rows = 0
+        self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        self._row_group_size = row_group_size
+        self._names = self.schema.names
+        # Column arrays of the samples not written yet, one part per `write` (every format); turned into Arrow
+        # once per row group: one concatenation per column instead of a record batch per scene plus a copy
+        # to combine them.
+        self._parts: dict[str, list[np.ndarray]] = {name: [] for name in self._names}
+        self._pending_rows = 0
+        self._file: _TableFile | None = None
+        self._maps: _TableFile | None = None
+        self._maps_parts: dict[str, list[np.ndarray]] = {}
+        if map_layout == "table":
+            if fmt == "npz":
+                raise ValueError("npz shards hold the map in every sample (map layout 'samples'); the map table "
+                                 "needs --format parquet or arrow")
+            if maps_path is None:
+                raise ValueError("map layout 'table' needs the map table's path")
+            self.maps_schema = maps_schema(config)
+            self._maps_parts = {name: [] for name in self.maps_schema.names}
+        elif map_layout != "samples":
+            raise ValueError(f"unknown map layout {map_layout!r} (choose from {', '.join(MAP_LAYOUTS)})")
+        if fmt != "npz":
+            self._file = _TableFile(self.path, self.schema, fmt, self.compression)
+            self._tmp = self._file.tmp
+            if maps_path is not None and map_layout == "table":
+                self._maps = _TableFile(Path(maps_path), self.maps_schema, fmt, self.compression)
+
+    def write(self, batch: dict[str, np.ndarray], segments: dict[str, np.ndarray] | None = None) -> None:
+        """Add a scene's samples (and, with the table layout, its map table: `vectorize_scene_table`)."""
+        n = len(batch["track_id"])
+        if self._maps is not None:
+            if segments is None:
+                raise ValueError("map layout 'table': write() needs the scene's segments")
+            if n == 0:
+                return  # no sample uses them
+            for name in self._maps_parts:
+                self._maps_parts[name].append(segments[name])
+        if n == 0:
+            return
+        self.rows += n
+        for name in self._names:
+            self._parts[name].append(batch[name])
+        self._pending_rows += n
+        if self.fmt != "npz" and self._pending_rows >= self._row_group_size:
+            self._flush()
+
+    def _take(self) -> dict[str, np.ndarray]:
+        parts, self._parts, self._pending_rows = self._parts, {name: [] for name in self._names}, 0
+        return {name: p[0] if len(p) == 1 else np.concatenate(p) for name, p in parts.items()}
+
+    def _flush(self) -> None:
+        """Write what is pending: Parquet row groups or Arrow record batches of `row_group_size` rows (the last
+        one shorter); with the map table, all of it as one group, and its scenes' segments as one group."""
+        if not self._pending_rows:
+            return
+        assert self._file is not None
+        rows = self._pending_rows
+        batch = to_arrow(self._take(), self.schema)
+        if self._maps is None:
+            self._file.write(batch, self._row_group_size)
+            return
+        self._file.write(batch, rows)
+        parts, self._maps_parts = self._maps_parts, {name: [] for name in self._maps_parts}
+        seg = {name: p[0] if len(p) == 1 else np.concatenate(p) for name, p in parts.items()}
+        table = to_arrow(seg, self.maps_schema)
+        self._maps.write(table, max(table.num_rows, 1))
+
+    def close(self) -> None:
+        """Finish the file(s) and rename them to their final names (the map table first)."""
+        if self._file is not None:
+            self._flush()
+            self._file.close()
+            if self._maps is not None:
+                self._maps.close()
+                os.replace(self._maps.tmp, self._maps.path)
+        else:
+            self._write_npz()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        for f in (self._file, self._maps):
+            if f is not None:
+                f.abort()
         if self._tmp.exists():
             self._tmp.unlink()
 

@@ -19,7 +19,7 @@ from kemp_data.io.tfrecord import TFRecordError, encode_record, read_tfrecord, w
 from kemp_data.scene import ObjectType
 from kemp_data.shards.manifest import EXTENSION, crc32c_file, part_name, samples_file, tracks_file
 from kemp_data.shards.reader import ShardError, iter_batches, read_all, read_manifest, shard_files
-from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, arrow_schema, columns, shape_of
+from kemp_data.shards.schema import SCHEMA_NAME, SCHEMA_VERSION, SCHEMA_VERSIONS, arrow_schema, columns, shape_of
 from kemp_data.shards.writer import ShardWriter
 from kemp_data.vectorize.config import VectorizeConfig
 from kemp_data.vectorize.sample import vectorize_scene
@@ -459,15 +459,18 @@ def test_skip_corrupt_converts_the_rest(tmp_path: Path, good_then_corrupt: list[
 @pytest.mark.parametrize(
     ("edit", "pattern"),
     [
-        (lambda m: m.update(schema_version=SCHEMA_VERSION + 1),
-         rf"schema version {SCHEMA_VERSION + 1}, this kemp reads version {SCHEMA_VERSION}"),
+        (lambda m: m.update(schema_version=max(SCHEMA_VERSIONS) + 1),
+         rf"schema version {max(SCHEMA_VERSIONS) + 1}, this kemp reads versions 2 and 3"),
+        (lambda m: m.update(schema_version=3), "map layout 'samples' with schema version 3: not a folder"),
+        (lambda m: m.update(map_layout="table"), "map layout 'table' with schema version 2: not a folder"),
         (lambda m: m.update(schema="other-shards"), "schema 'other-shards'"),
         (lambda m: m.pop("schema_version"), "version None"),
         (lambda m: m.update(schema_version=1),
          rf"schema version 1 \(kemp 0\.1;.*this kemp reads version {SCHEMA_VERSION}: convert it with "
          r"`kemp-shards upgrade .* --out NEW_FOLDER`"),
     ],
-    ids=["newer-version", "other-schema", "no-version", "version-1"],
+    ids=["newer-version", "version-3-without-its-layout", "table-layout-at-version-2", "other-schema", "no-version",
+         "version-1"],
 )
 def test_schema_mismatch_is_refused(tmp_path: Path, converted: dict[str, Path], edit, pattern: str) -> None:
     folder = tmp_path / "copy"
