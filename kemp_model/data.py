@@ -142,10 +142,11 @@ class ShardDataset(IterableDataset):
                                      f"options, or cut them with max_neighbors / max_map_segments)")
 
     def _identity(self, folder: str, index: int) -> tuple | None:
-        """What says a shard file is the one whose CRC was checked: its manifest entry (file, bytes, CRC) and the
-        file's device, inode, size, modification and change times (a rewrite in place changes the change time
-        even where it keeps the modification time). None where either cannot be read (the reader says why).
-        The manifest is parsed again only when its own file changed."""
+        """What says a shard's files (samples, and the map table where there is one) are the ones whose CRCs
+        were checked: its manifest entry (file, bytes, CRCs) and each file's device, inode, size, modification
+        and change times (a rewrite in place changes the change time even where it keeps the modification time).
+        None where any cannot be read (the reader says why). The manifest is parsed again only when its own file
+        changed."""
         try:
             mst = (Path(folder) / MANIFEST).stat()
             key = (mst.st_dev, mst.st_ino, mst.st_size, mst.st_mtime_ns, mst.st_ctime_ns)
@@ -154,11 +155,12 @@ class ShardDataset(IterableDataset):
                 known = (key, read_manifest(folder)["shards"])
                 self._manifests[folder] = known
             entry = known[1][index]
-            st = (Path(folder) / entry["file"]).stat()
+            files = [entry["file"]] + ([entry["maps_file"]] if "maps_file" in entry else [])  # map layout "table"
+            stats = [(Path(folder) / f).stat() for f in files]
         except (OSError, ValueError, KeyError, IndexError):
             return None
-        return (key, entry["file"], entry["bytes"], entry["crc32c"], st.st_dev, st.st_ino, st.st_size,
-                st.st_mtime_ns, st.st_ctime_ns)
+        return (key, entry["file"], entry["bytes"], entry["crc32c"], entry.get("maps_crc32c"),
+                *((st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns) for st in stats))
 
     def __getstate__(self) -> dict[str, Any]:  # what a spawned loader worker gets: no buffer, nothing verified
         return {**self.__dict__, "_buffer_store": {}, "_verified": {}, "_manifests": {}}

@@ -58,6 +58,7 @@ class SourceResult:
     maps_file: str = ""  # the shard's map table (map layout "table"); "" if none
     maps_bytes: int = 0
     maps_crc32c: str = ""
+    maps_rows: int = 0  # its segments
 
     def files(self) -> list[tuple[str, int, str]]:
         """(relative path, bytes, CRC-32C) of each file of the shard: samples, tracks table, map table if any."""

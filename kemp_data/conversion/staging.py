@@ -170,7 +170,7 @@ def verify_complete(out: Path, fp: str) -> list[SourceResult] | None:
             tracks_bytes=sh["tracks_bytes"], tracks_crc32c=sh["tracks_crc32c"], payload_format=first.payload_format,
             inputs=inputs if sh["num_sources"] > 1 or manifest.get("grouped") else [], span=first.span,
             skips=[list(k) for k in sh.get("skipped", [])],
-            **{k: sh[k] for k in ("maps_file", "maps_bytes", "maps_crc32c") if k in sh}))
+            **{k: sh[k] for k in ("maps_file", "maps_bytes", "maps_crc32c", "maps_rows") if k in sh}))
     return results
 
 
@@ -260,8 +260,8 @@ def build_manifest(summary: ConversionSummary, config: VectorizeConfig, extra: d
                     "scenarios": s.scenarios, "samples": s.samples,
                     "skipped_targets": s.skipped_targets, "bytes": s.shard_bytes, "crc32c": s.shard_crc32c,
                     "tracks_file": s.tracks_file, "tracks_bytes": s.tracks_bytes, "tracks_crc32c": s.tracks_crc32c,
-                    **({"maps_file": s.maps_file, "maps_bytes": s.maps_bytes, "maps_crc32c": s.maps_crc32c}
-                       if s.maps_file else {}),
+                    **({"maps_file": s.maps_file, "maps_bytes": s.maps_bytes, "maps_crc32c": s.maps_crc32c,
+                        "maps_rows": s.maps_rows} if s.maps_file else {}),
                     **({"skipped": s.skips} if s.skips else {})}
                    for i, s in enumerate(summary.sources)],
         "totals": {"scenarios": summary.scenarios, "samples": summary.samples,

@@ -89,16 +89,17 @@ class Reporter:
             self.sink(self.key, nbytes, scenarios)
 
 
-def _maps_entry(job: Job, staging: Path, task: ShardTask) -> dict[str, Any]:
+def _maps_entry(job: Job, staging: Path, task: ShardTask, rows: int) -> dict[str, Any]:
     """The map table's part of a shard's result (map layout "table"; nothing otherwise)."""
     if job.map_layout != "table":
         return {}
     rel = maps_file(task.name)
-    return {"maps_file": rel, "maps_bytes": (staging / rel).stat().st_size, "maps_crc32c": crc32c_file(staging / rel)}
+    return {"maps_file": rel, "maps_bytes": (staging / rel).stat().st_size, "maps_crc32c": crc32c_file(staging / rel),
+            "maps_rows": rows}
 
 
 def finish_shard(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: int, samples: int,
-            skipped_targets: int, skips: list[list[Any]]) -> SourceResult:
+                 skipped_targets: int, skips: list[list[Any]], maps_rows: int = 0) -> SourceResult:
     staging = Path(job.staging)
     first = inputs[0]
     result = SourceResult(
@@ -109,7 +110,8 @@ def finish_shard(job: Job, task: ShardTask, inputs: list[InputFile], scenarios: 
         tracks_file=task.tracks, tracks_bytes=(staging / task.tracks).stat().st_size,
         tracks_crc32c=crc32c_file(staging / task.tracks), payload_format=first.payload_format,
         inputs=inputs if job.grouped else [], span=first.span if len(inputs) == 1 else None,
-        version=first.version if len(inputs) == 1 else None, skips=skips, **_maps_entry(job, staging, task),
+        version=first.version if len(inputs) == 1 else None, skips=skips,
+        **_maps_entry(job, staging, task, maps_rows),
     )
     if not driver_alive():  # the driver was killed: this shard must not count as done in a folder nobody holds
         os._exit(70)
@@ -161,4 +163,4 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
                                         version=version))
                 skips += [[name, offset, why] for offset, why in stats.skips]
         report(done_bytes, scenarios, final=True)
-        return finish_shard(job, task, inputs, scenarios, samples, skipped_targets, skips)
+        return finish_shard(job, task, inputs, scenarios, samples, skipped_targets, skips, writer.maps_rows)

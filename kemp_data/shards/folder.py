@@ -31,17 +31,20 @@ from kemp_data.scene import ObjectType
 from kemp_data.shards.manifest import (
     EXTENSION,
     MANIFEST,
+    MAPS_DIR,
     SAMPLES_DIR,
     TRACKS_DIR,
     ShardError,
     crc32c_file,
+    entry_files,
     file_entries,
+    map_layout,
     part_name,
     read_manifest,
     verify_file,
 )
-from kemp_data.shards.reader import iter_batches
-from kemp_data.shards.schema import COLUMNS, SCHEMA_NAME, SCHEMA_VERSION, columns
+from kemp_data.shards.reader import file_rows, iter_batches, iter_scenes_stored
+from kemp_data.shards.schema import COLUMNS, SCHEMA_NAME, SCHEMA_VERSION, columns, schema_version
 from kemp_data.shards.tracks import ScenarioTracks, TracksWriter, read_tracks_file
 from kemp_data.shards.writer import ShardWriter
 from kemp_data.vectorize.config import VectorizeConfig
@@ -51,7 +54,7 @@ from kemp_data.vectorize.config import VectorizeConfig
 _PER_FOLDER = ("schema", "schema_version", "kemp_version", "shards", "sources", "totals", "fingerprint",
                "derived_from", "columns")
 # Settings two folders must share to be merged (the decoder, e.g., is not one: both decoders give the same bytes).
-_MERGE_KEYS = ("dataset", "format", "compression", "config")
+_MERGE_KEYS = ("dataset", "format", "compression", "map_layout", "config")
 SCALAR_COLUMNS = tuple(name for name, (_, shape, _) in COLUMNS.items() if not shape)
 
 
@@ -64,14 +67,19 @@ def describe(folder: str | os.PathLike[str]) -> dict[str, Any]:
     m = read_manifest(folder)
     samples_bytes = sum(s["bytes"] for s in m["shards"])
     tracks_bytes = sum(s["tracks_bytes"] for s in m["shards"])
+    maps_bytes = sum(s.get("maps_bytes", 0) for s in m["shards"])
     out = {
         "folder": str(folder), "schema": m["schema"], "schema_version": m["schema_version"],
         "kemp_version": m.get("kemp_version"), "dataset": m["dataset"], "format": m["format"],
-        "compression": m.get("compression"), "shards": len(m["shards"]),
+        "compression": m.get("compression"), "map_layout": map_layout(m), "shards": len(m["shards"]),
         "scenarios": sum(s["scenarios"] for s in m["shards"]), "samples": sum(s["samples"] for s in m["shards"]),
-        "bytes": {"samples": samples_bytes, "tracks": tracks_bytes, "total": samples_bytes + tracks_bytes},
+        "bytes": {"samples": samples_bytes, "tracks": tracks_bytes,
+                  **({"maps": maps_bytes} if map_layout(m) == "table" else {}),
+                  "total": samples_bytes + tracks_bytes + maps_bytes},
         "sources": len(m.get("sources", [])), "config": m["config"],
     }
+    if map_layout(m) == "table":
+        out["map_segments"] = sum(s.get("maps_rows", 0) for s in m["shards"])
     if isinstance(m.get(m["dataset"]), dict):
         out[m["dataset"]] = m[m["dataset"]]
     if "derived_from" in m:
@@ -79,46 +87,34 @@ def describe(folder: str | os.PathLike[str]) -> dict[str, Any]:
     return out
 
 
-def _rows(path: Path) -> int:
-    """The number of rows of a samples or tracks file, from its own metadata."""
-    if path.suffix == ".parquet":
-        return pq.ParquetFile(path).metadata.num_rows
-    if path.suffix == ".arrow":
-        with pa.memory_map(str(path)) as source:
-            reader = ipc.open_file(source)
-            return sum(reader.get_batch(i).num_rows for i in range(reader.num_record_batches))
-    with np.load(path, allow_pickle=False) as z:
-        return len(z["track_id"])
-
-
 def verify(folder: str | os.PathLike[str]) -> list[str]:
     """Every problem of a shard folder, one line each naming the file (empty: the folder is sound).
 
-    Checks every file the manifest lists (present, its size, its CRC-32C, its row count) and that samples/ and
-    tracks/ hold no other part files (a table tool pointed at the folder would read them too). A manifest that
-    cannot be read raises ShardError."""
+    Checks every file the manifest lists (present, its size, its CRC-32C, its row count) and that samples/,
+    tracks/ and maps/ hold no other part files (a table tool pointed at the folder would read them too). A
+    manifest that cannot be read raises ShardError."""
     folder = Path(folder)
     m = read_manifest(folder)
     problems = []
     listed = set()
+    rows_of = {"samples": "samples", "tracks": "scenarios", "maps": "maps_rows"}
     for shard in m["shards"]:
-        for rel, size, crc, kind in ((shard["file"], shard["bytes"], shard["crc32c"], "samples"),
-                                     (shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"], "tracks")):
+        for rel, size, crc, kind in entry_files(shard):
             listed.add(rel)
             try:
                 path = verify_file(folder, rel, size, crc)
             except ShardError as exc:
                 problems.append(str(exc))
                 continue
-            want = shard["samples"] if kind == "samples" else shard["scenarios"]
+            want = shard.get(rows_of[kind])
             try:
-                got = _rows(path)
+                got = file_rows(path)
             except (OSError, ValueError, pa.ArrowException, zipfile.BadZipFile) as exc:
                 problems.append(f"{path}: unreadable although its CRC-32C matches the manifest: {exc}")
                 continue
-            if got != want:
+            if want is not None and got != want:
                 problems.append(f"{path}: {got} rows, the manifest says {want} {kind} rows")
-    for sub in (SAMPLES_DIR, TRACKS_DIR):
+    for sub in (SAMPLES_DIR, TRACKS_DIR, MAPS_DIR):
         for path in sorted((folder / sub).glob("*")) if (folder / sub).is_dir() else []:
             if not path.name.startswith((".", "_")) and f"{sub}/{path.name}" not in listed:
                 problems.append(f"{path}: not listed in the manifest (a table tool reading {folder / sub} reads it)")
@@ -210,6 +206,8 @@ class _Part:
     samples_rows: int
     sources: list[dict[str, Any]]
     skipped_targets: int = 0
+    maps: Path | None = None  # the map table (map layout "table")
+    maps_rows: int = 0
 
 
 @dataclass
@@ -221,7 +219,9 @@ class _Builder:
     parts: list[_Part] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        for sub in (SAMPLES_DIR, TRACKS_DIR):
+        self.map_layout = map_layout(self.template)
+        self.table = self.map_layout == "table"
+        for sub in (SAMPLES_DIR, TRACKS_DIR) + ((MAPS_DIR,) if self.table else ()):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
         self.fmt = self.template["format"]
         self.compression = self.template.get("compression")
@@ -231,17 +231,18 @@ class _Builder:
         return self.root / sub / f".new-{len(self.parts):05d}{ext}"
 
     def copy(self, folder: Path, shard: dict[str, Any], sources: list[dict[str, Any]]) -> None:
-        """Copy a shard's two files as they are (checked against their manifest after the copy)."""
+        """Copy a shard's files as they are (checked against their manifest after the copy)."""
         paths = []
-        for rel, size, crc, sub in ((shard["file"], shard["bytes"], shard["crc32c"], SAMPLES_DIR),
-                                    (shard["tracks_file"], shard["tracks_bytes"], shard["tracks_crc32c"], TRACKS_DIR)):
-            dst = self._tmp(sub, Path(rel).suffix)
+        subs = {"samples": SAMPLES_DIR, "tracks": TRACKS_DIR, "maps": MAPS_DIR}
+        for rel, size, crc, kind in entry_files(shard):
+            dst = self._tmp(subs[kind], Path(rel).suffix)
             shutil.copyfile(folder / rel, dst)
             if dst.stat().st_size != size or crc32c_file(dst) != crc:
                 raise ShardError(f"{folder / rel}: damaged: does not match its manifest entry (size and CRC-32C)")
             paths.append(dst)
         self.parts.append(_Part(paths[0], paths[1], shard["scenarios"], shard["samples"], sources,
-                                shard.get("skipped_targets", 0)))
+                                shard.get("skipped_targets", 0), paths[2] if len(paths) > 2 else None,
+                                shard.get("maps_rows", 0)))
 
     @contextlib.contextmanager
     def shard(self, sources: list[dict[str, Any]], *, keep_empty: bool = False,
@@ -251,15 +252,18 @@ class _Builder:
         ext = EXTENSION[self.fmt]
         samples = self._tmp(SAMPLES_DIR, ext)
         tracks = self._tmp(TRACKS_DIR, ".arrow" if self.fmt == "arrow" else ".parquet")
-        with ShardWriter(samples, self.config, self.fmt, compression=self.compression) as sw, \
-                TracksWriter(tracks, self.compression) as tw:
+        maps = self._tmp(MAPS_DIR, ext) if self.table else None
+        with ShardWriter(samples, self.config, self.fmt, compression=self.compression, map_layout=self.map_layout,
+                         maps_path=maps) as sw, TracksWriter(tracks, self.compression) as tw:
             sink = _ShardSink(sw, tw)
             yield sink
         if sink.scenarios or sw.rows or keep_empty:
-            self.parts.append(_Part(samples, tracks, sink.scenarios, sw.rows, sources, skipped_targets))
+            self.parts.append(_Part(samples, tracks, sink.scenarios, sw.rows, sources, skipped_targets, maps,
+                                    sw.maps_rows))
         else:
-            samples.unlink()
-            tracks.unlink()
+            for path in (samples, tracks, maps):
+                if path is not None:
+                    path.unlink()
 
     def finish(self, derived_from: dict[str, Any], *, allow_empty: bool = False) -> dict[str, Any]:
         """Name the shards part-i-of-n, write the manifest (last) and return it."""
@@ -273,21 +277,27 @@ class _Builder:
             rel_t = f"{TRACKS_DIR}/{part_name(i, n, part.tracks.suffix)}"
             os.replace(part.samples, self.root / rel_s)
             os.replace(part.tracks, self.root / rel_t)
-            shards.append({"file": rel_s, "source": len(sources), "num_sources": len(part.sources),
-                           "scenarios": part.scenarios, "samples": part.samples_rows,
-                           "skipped_targets": part.skipped_targets,
-                           "bytes": (self.root / rel_s).stat().st_size, "crc32c": crc32c_file(self.root / rel_s),
-                           "tracks_file": rel_t, "tracks_bytes": (self.root / rel_t).stat().st_size,
-                           "tracks_crc32c": crc32c_file(self.root / rel_t)})
+            entry = {"file": rel_s, "source": len(sources), "num_sources": len(part.sources),
+                     "scenarios": part.scenarios, "samples": part.samples_rows,
+                     "skipped_targets": part.skipped_targets,
+                     "bytes": (self.root / rel_s).stat().st_size, "crc32c": crc32c_file(self.root / rel_s),
+                     "tracks_file": rel_t, "tracks_bytes": (self.root / rel_t).stat().st_size,
+                     "tracks_crc32c": crc32c_file(self.root / rel_t)}
+            if part.maps is not None:
+                rel_m = f"{MAPS_DIR}/{part_name(i, n, part.maps.suffix)}"
+                os.replace(part.maps, self.root / rel_m)
+                entry.update({"maps_file": rel_m, "maps_bytes": (self.root / rel_m).stat().st_size,
+                              "maps_crc32c": crc32c_file(self.root / rel_m), "maps_rows": part.maps_rows})
+            shards.append(entry)
             sources.extend(part.sources)
         settings = {k: v for k, v in self.template.items() if k not in _PER_FOLDER}
         manifest = {
-            "schema": SCHEMA_NAME, "schema_version": SCHEMA_VERSION, "kemp_version": __version__,
+            "schema": SCHEMA_NAME, "schema_version": schema_version(self.map_layout), "kemp_version": __version__,
             **{k: settings.pop(k) for k in ("dataset", "format", "config") if k in settings},
             "columns": {k: {"dtype": str(d), "shape": list(s)} for k, (d, s) in columns(self.config).items()},
             "sources": sources, "shards": shards,
             "totals": {"scenarios": sum(s["scenarios"] for s in shards), "samples": sum(s["samples"] for s in shards),
-                       "bytes_written": sum(s["bytes"] + s["tracks_bytes"] for s in shards),
+                       "bytes_written": sum(s["bytes"] + s["tracks_bytes"] + s.get("maps_bytes", 0) for s in shards),
                        "bytes_read": sum(s.get("bytes", 0) for s in sources)},
             **settings,
             "derived_from": derived_from,
@@ -300,8 +310,8 @@ class _ShardSink:
     def __init__(self, sw: ShardWriter, tw: TracksWriter) -> None:
         self._sw, self._tw, self.scenarios = sw, tw, 0
 
-    def samples(self, batch: dict[str, np.ndarray]) -> None:
-        self._sw.write(batch)
+    def samples(self, batch: dict[str, np.ndarray], segments: dict[str, np.ndarray] | None = None) -> None:
+        self._sw.write(batch, segments)
 
     def tracks(self, st: ScenarioTracks) -> None:
         self._tw.write(st)
@@ -314,6 +324,19 @@ def _sources_of(manifest: dict[str, Any], shard: dict[str, Any]) -> list[dict[st
 
 def _take(batch: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
     return {k: v[keep] for k, v in batch.items()}
+
+
+def _used_segments(samples: dict[str, np.ndarray],
+                   segments: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """One scene's samples (stored, with map_segment) and its map table cut to the rows they use, renumbered."""
+    rows = samples["map_segment"]
+    used = np.unique(rows[rows >= 0])
+    if len(used) == len(segments["segment"]):
+        return samples, segments
+    renumbered = np.where(rows >= 0, np.searchsorted(used, rows), -1).astype(rows.dtype)
+    cut = {k: v[used] for k, v in segments.items()}
+    cut["segment"] = np.arange(len(used), dtype=segments["segment"].dtype)
+    return {**samples, "map_segment": renumbered}, cut
 
 
 def _pruned(st: ScenarioTracks, kept_ids: Collection[int]) -> ScenarioTracks:
@@ -339,7 +362,12 @@ def _rewrite(folder: Path, manifest: dict[str, Any], outputs: Sequence[_Builder]
         with contextlib.ExitStack() as stack:
             sinks = [stack.enter_context(b.shard(sources)) for b in outputs]
             kept: list[dict[str, set[int]]] = [{} for _ in outputs]
-            for batch in iter_batches(folder, 1024, shards=[index]):
+            # A folder of map layout "table" is rewritten scene by scene, as stored: its samples with their rows
+            # of the map table (cut to the segments the kept samples use), never expanded.
+            batches: Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]] = (
+                iter_scenes_stored(folder, index) if map_layout(manifest) == "table"
+                else ((b, None) for b in iter_batches(folder, 1024, shards=[index])))
+            for batch, segments in batches:
                 dest = np.array([-1 if (k := route_scenario(str(s))) is None else k for s in batch["scenario_id"]],
                                 np.int64)
                 mask = keep_samples(batch) if keep_samples is not None else np.ones(len(dest), bool)
@@ -347,7 +375,10 @@ def _rewrite(folder: Path, manifest: dict[str, Any], outputs: Sequence[_Builder]
                     rows = (dest == k) & mask
                     if rows.any():
                         part = _take(batch, rows)
-                        sink.samples(part)
+                        if segments is None:
+                            sink.samples(part)
+                        else:
+                            sink.samples(*_used_segments(part, segments))
                         for sid, tid in zip(part["scenario_id"], part["track_id"], strict=True):
                             kept[k].setdefault(str(sid), set()).add(int(tid))
             for st in read_tracks_file(tracks_path):

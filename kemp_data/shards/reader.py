@@ -22,6 +22,7 @@ from kemp_data.shards.schema import (
     shape_of,
 )
 from kemp_data.vectorize.columns import PER_SAMPLE_MAP
+from kemp_data.vectorize.sample import expand_map
 
 __all__ = ["MANIFEST", "ShardError", "iter_batches", "read_all", "read_manifest", "shard_files"]
 
@@ -256,8 +257,6 @@ def expand_group(samples: dict[str, np.ndarray], segments: dict[str, np.ndarray]
         rows = np.where(used, local + base[:, None], -1)
         if rows.max() >= n:
             raise ShardError(f"{where}: a sample's map_segment points past its scenario's map table rows")
-    from kemp_data.vectorize.sample import expand_map  # (numba kernels: loaded only where a map is expanded)
-
     return expand_map(rows, samples["origin_x"], samples["origin_y"], samples["origin_heading"], segments)
 
 
@@ -304,6 +303,56 @@ def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int,
 
 def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def iter_scenes_stored(folder: str | os.PathLike[str], index: int, *,
+                       verify: str = "crc") -> Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """Per scene of shard `index` of a folder of map layout "table", in order: its samples as stored (every
+    column, `map_segment` instead of the map arrays) and its rows of the map table (what `ShardWriter.write`
+    takes). For tools that rewrite such a folder (kemp-shards split and filter)."""
+    manifest = read_manifest(folder)
+    if map_layout(manifest) != "table":
+        raise ShardError(f"{folder}: map layout {map_layout(manifest)!r}, not 'table'")
+    entry = manifest["shards"][index]
+    path = _checked(folder, entry["file"], entry["bytes"], entry["crc32c"], verify)
+    maps_path = _checked(folder, entry["maps_file"], entry["maps_bytes"], entry["maps_crc32c"], verify)
+    samples, maps = _Groups(path, TABLE_SCHEMA_VERSION), _Groups(maps_path, TABLE_SCHEMA_VERSION)
+    try:
+        samples.select(samples.schema.names)
+        maps.select(maps.schema.names)
+        if len(maps) != len(samples):
+            raise ShardError(f"{maps_path}: {len(maps)} row groups, its samples file {path} has {len(samples)}")
+        for g in range(len(samples)):
+            part, seg = samples.read(g), maps.read(g)
+            ids, seg_ids = part["scenario_id"], seg["scenario_id"]
+            for a, b in _runs(ids):
+                sid = ids[a]
+                rows = np.flatnonzero(seg_ids == sid)
+                yield ({k: v[a:b] for k, v in part.items()}, {k: v[rows] for k, v in seg.items()})
+    finally:
+        samples.close()
+        maps.close()
+
+
+def _runs(ids: np.ndarray) -> Iterator[tuple[int, int]]:
+    """(start, end) of each run of equal values."""
+    if not len(ids):
+        return
+    edges = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    bounds = [0, *edges.tolist(), len(ids)]
+    yield from zip(bounds[:-1], bounds[1:], strict=True)
+
+
+def file_rows(path: Path) -> int:
+    """The number of rows of a Parquet, Arrow IPC or NPZ shard file, from its own metadata."""
+    if path.suffix == ".parquet":
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    if path.suffix == ".arrow":
+        with pa.memory_map(str(path)) as source:
+            reader = ipc.open_file(source)
+            return sum(reader.get_batch(i).num_rows for i in range(reader.num_record_batches))
+    with np.load(path, allow_pickle=False) as z:
+        return len(z["track_id"])
 
 
 def iter_batches(

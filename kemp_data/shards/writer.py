@@ -202,6 +202,7 @@ class ShardWriter:
         self.map_layout = map_layout
         self.schema = arrow_schema(config, map_layout)
         self.rows = 0
+        self.maps_rows = 0  # rows of the map table (segments), map layout "table"
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self._row_group_size = row_group_size
         self._names = self.schema.names
@@ -237,6 +238,7 @@ class ShardWriter:
                 raise ValueError("map layout 'table': write() needs the scene's segments")
             if n == 0:
                 return  # no sample uses them
+            self.maps_rows += len(segments["segment"])
             for name in self._maps_parts:
                 self._maps_parts[name].append(segments[name])
         if n == 0:

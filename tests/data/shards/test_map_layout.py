@@ -1,0 +1,239 @@
+"""`--map-layout table` (schema version 3): each scenario's map segments once in maps/, the samples holding the
+rows they use. kemp's readers, `kemp-shards` and the torch loader give exactly what the per-sample layout gives;
+the folder is checked, deterministic and smaller; what it cannot do is refused in one line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.dataset as ds
+import pytest
+
+from kemp_data.conversion import ConversionError, ConversionOptions, convert_womd
+from kemp_data.shards import folder as F
+from kemp_data.shards.manifest import ShardError, read_manifest
+from kemp_data.shards.reader import file_rows, iter_batches, iter_scenes_stored, read_all
+from kemp_data.shards.schema import TABLE_SCHEMA_VERSION
+from kemp_data.shards.tracks import iter_scenario_tracks
+from kemp_data.vectorize.columns import COLUMNS, PER_SAMPLE_MAP, SEGMENT_COLUMNS
+from kemp_data.vectorize.config import VectorizeConfig
+
+BIN = Path(sys.executable).parent
+ALL = VectorizeConfig.for_dataset("womd", targets="all")
+FORMATS = ("parquet", "arrow")
+
+
+def cli(tool: str, *args: object, check: bool = True) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run([str(BIN / tool), *map(str, args)], capture_output=True, text=True, timeout=300)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory: pytest.TempPathFactory, womd_fixture_files: list[Path]) -> dict[str, Path]:
+    """The fixtures (every agent valid now a target) in both layouts and both formats; each file alone too
+    (table layout, for merge)."""
+    root = tmp_path_factory.mktemp("map-layout")
+    out = {}
+    for fmt in FORMATS:
+        for layout in ("samples", "table"):
+            out[f"{layout}-{fmt}"] = root / f"{layout}-{fmt}"
+            convert_womd(womd_fixture_files, out[f"{layout}-{fmt}"], ALL,
+                         ConversionOptions(fmt=fmt, map_layout=layout))
+        for i, f in enumerate(womd_fixture_files):
+            for layout in ("samples", "table"):
+                out[f"file{i}-{layout}-{fmt}"] = root / f"file{i}-{layout}-{fmt}"
+                convert_womd([f], out[f"file{i}-{layout}-{fmt}"], ALL, ConversionOptions(fmt=fmt, map_layout=layout))
+    return out
+
+
+def assert_same(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> None:
+    assert list(got) == list(want)
+    for k, w in want.items():
+        assert got[k].dtype == w.dtype and got[k].shape == w.shape, k
+        if w.dtype == object:
+            assert (got[k] == w).all(), k
+        else:
+            assert got[k].tobytes() == w.tobytes(), k
+
+
+def assert_same_tracks(a: Path, b: Path) -> None:
+    ta, tb = list(iter_scenario_tracks(a)), list(iter_scenario_tracks(b))
+    assert [t.scenario_id for t in ta] == [t.scenario_id for t in tb]
+    for x, y in zip(ta, tb, strict=True):
+        np.testing.assert_array_equal(x.states, y.states)
+        np.testing.assert_array_equal(x.tracks_to_predict, y.tracks_to_predict)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_table_layout_reads_as_the_per_sample_layout(folders: dict[str, Path], fmt: str) -> None:
+    flat, table = folders[f"samples-{fmt}"], folders[f"table-{fmt}"]
+    want = read_all(flat)
+    assert len(want["track_id"]) > 50 and want["map_valid"].any()
+    assert_same(read_all(table), want)
+    for columns in (["map_xy", "track_id"], ["track_id"], list(PER_SAMPLE_MAP), ["map_dir", "origin_x", "nope"]):
+        for size in (1, 7, 1000):
+            got = list(iter_batches(table, size, columns))
+            ref = list(iter_batches(flat, size, columns))
+            assert len(got) == len(ref)
+            for g, r in zip(got, ref, strict=True):
+                assert_same(g, r)
+    assert_same_tracks(flat, table)
+    # the stored rows can be asked for by name
+    rows = read_all(table, ["map_segment"])["map_segment"]
+    assert rows.dtype == np.int32 and rows.shape == (len(want["track_id"]), ALL.max_polylines)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_table_layout_folder_is_checked_and_smaller(folders: dict[str, Path], fmt: str) -> None:
+    flat, table = folders[f"samples-{fmt}"], folders[f"table-{fmt}"]
+    m = read_manifest(table)
+    assert m["schema_version"] == TABLE_SCHEMA_VERSION and m["map_layout"] == "table"
+    assert sorted(p.name for p in table.iterdir()) == ["manifest.json", "maps", "samples", "tracks"]
+    for shard in m["shards"]:
+        assert shard["maps_file"] == "maps/" + Path(shard["file"]).name
+        assert file_rows(table / shard["maps_file"]) == shard["maps_rows"] > 0
+    assert F.verify(table) == []
+    # the samples table lacks the map arrays; the maps table is one table of SEGMENT_COLUMNS for table tools
+    samples = ds.dataset(table / "samples", format="ipc" if fmt == "arrow" else "parquet")
+    assert "map_segment" in samples.schema.names and not set(PER_SAMPLE_MAP) & set(samples.schema.names)
+    maps = ds.dataset(table / "maps", format="ipc" if fmt == "arrow" else "parquet")
+    assert maps.schema.names == list(SEGMENT_COLUMNS)
+    assert maps.count_rows() == sum(s["maps_rows"] for s in m["shards"])
+    info = json.loads(cli("kemp-shards", "info", table, "--json", "-").stdout)
+    assert info["map_layout"] == "table" and info["map_segments"] == maps.count_rows()
+    assert info["bytes"]["total"] == info["bytes"]["samples"] + info["bytes"]["tracks"] + info["bytes"]["maps"]
+    flat_info = F.describe(flat)
+    assert flat_info["map_layout"] == "samples"
+    # every target of a scene shares its segments: with all agents as targets the samples and maps take less than
+    # half the per-sample layout's samples
+    assert info["bytes"]["samples"] + info["bytes"]["maps"] < flat_info["bytes"]["samples"] / 2
+
+
+def test_table_layout_is_byte_deterministic(folders: dict[str, Path], womd_fixture_files: list[Path],
+                                            tmp_path: Path) -> None:
+    convert_womd(womd_fixture_files, tmp_path / "again", ALL, ConversionOptions(fmt="parquet", map_layout="table"))
+    for sub in ("samples", "maps", "tracks"):
+        for path in sorted((folders["table-parquet"] / sub).iterdir()):
+            assert (tmp_path / "again" / sub / path.name).read_bytes() == path.read_bytes(), path
+    # a resumed run of the finished folder checks every file, the maps too, and converts nothing
+    again = convert_womd(womd_fixture_files, tmp_path / "again", ALL,
+                         ConversionOptions(fmt="parquet", map_layout="table", resume=True))
+    assert again.already_complete and all(s.maps_file for s in again.sources)
+    shard = read_manifest(tmp_path / "again")["shards"][0]
+    path = tmp_path / "again" / shard["maps_file"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+    with pytest.raises(ConversionError, match=str(path)):
+        convert_womd(womd_fixture_files, tmp_path / "again", ALL,
+                     ConversionOptions(fmt="parquet", map_layout="table", resume=True))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_a_damaged_map_table_is_named(folders: dict[str, Path], tmp_path: Path, fmt: str) -> None:
+    folder = tmp_path / "copy"
+    shutil.copytree(folders[f"table-{fmt}"], folder)
+    shard = read_manifest(folder)["shards"][0]
+    path = folder / shard["maps_file"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 3] ^= 0x01
+    path.write_bytes(bytes(data))
+    problems = F.verify(folder)
+    assert len(problems) == 1 and problems[0].startswith(f"{path}: damaged: CRC-32C")
+    with pytest.raises(ShardError, match=f"{path}: damaged"):
+        read_all(folder)
+    # columns that need no map never open it
+    assert len(read_all(folder, ["track_id", "hist_xy"])["track_id"]) == read_manifest(folder)["totals"]["samples"]
+    path.unlink()
+    assert any(p.startswith(f"{path}: missing") for p in F.verify(folder))
+    # a maps/ part file the manifest does not list is found
+    shutil.copyfile(folder / shard["file"], folder / "maps" / "part-00009-of-00009.parquet")
+    assert any("not listed in the manifest" in p for p in F.verify(folder))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_kemp_shards_on_table_folders_gives_what_it_gives_per_sample(folders: dict[str, Path], tmp_path: Path,
+                                                                      fmt: str) -> None:
+    runs = iter(range(100))
+
+    def both(*args: object) -> tuple[Path, Path]:
+        outs = []
+        run = next(runs)
+        for layout in ("samples", "table"):
+            dst = tmp_path / f"{args[0]}{run}-{layout}"
+            named = [folders[a.format(layout=layout)] if isinstance(a, str) and "{layout}" in a else a for a in args]
+            cli("kemp-shards", *named, "--out", dst)
+            outs.append(dst)
+        return outs[0], outs[1]
+
+    results = [
+        both("merge", "file0-{layout}-" + fmt, "file1-{layout}-" + fmt),
+        both("filter", "{layout}-" + fmt, "--type", "vehicle"),
+        both("filter", "{layout}-" + fmt, "--scenario-id", read_all(folders[f"samples-{fmt}"], ["scenario_id"])
+             ["scenario_id"][0]),
+    ]
+    split = both("split", "{layout}-" + fmt, "--fraction", "0.5", "--seed", "1")
+    results += [(split[0] / part, split[1] / part) for part in ("train", "val")]
+    for flat, table in results:
+        m = read_manifest(table)
+        assert m["map_layout"] == "table" and m["schema_version"] == TABLE_SCHEMA_VERSION, table
+        assert F.verify(table) == [], table
+        assert_same(read_all(table), read_all(flat))
+        assert_same_tracks(flat, table)
+        # the map tables hold only segments the kept samples use, each scene's rows numbered from 0
+        for i in range(len(m["shards"])):
+            for samples, segments in iter_scenes_stored(table, i):
+                rows = samples["map_segment"]
+                assert (segments["segment"] == np.arange(len(segments["segment"]))).all()
+                assert set(np.unique(rows[rows >= 0]).tolist()) == set(range(len(segments["segment"])))
+
+
+def test_refusals(folders: dict[str, Path], tmp_path: Path, womd_fixture_files: list[Path]) -> None:
+    proc = cli("kemp-shards", "merge", folders["file0-samples-parquet"], folders["file1-table-parquet"], "--out",
+               tmp_path / "m", check=False)
+    assert proc.returncode == 1 and "map_layout differs" in proc.stderr and len(proc.stderr.splitlines()) == 1
+    with pytest.raises(ConversionError, match="--map-layout table needs --format parquet or arrow"):
+        ConversionOptions(fmt="npz", map_layout="table")
+    proc = cli("kemp-preprocess", "womd", womd_fixture_files[0], "--out", tmp_path / "n", "--format", "npz",
+               "--map-layout", "table", check=False)
+    assert proc.returncode != 0 and "--map-layout table needs --format parquet or arrow" in proc.stderr
+    assert not (tmp_path / "n").exists()
+    # an older kemp (one that reads version 2 only) refuses these folders by their schema version; this one
+    # refuses a samples file of the other layout put in place of the right one
+    folder = tmp_path / "swapped"
+    shutil.copytree(folders["table-parquet"], folder)
+    shard = read_manifest(folder)["shards"][0]
+    shutil.copyfile(folders["samples-parquet"] / shard["file"], folder / shard["file"])
+    with pytest.raises(ShardError, match="version '2', this kemp reads 'kemp-shards' version 3"):
+        list(iter_batches(folder, 10, verify="none"))
+
+
+def test_torch_loader_batches_are_the_same(folders: dict[str, Path]) -> None:
+    pytest.importorskip("torch")
+    from kemp_model.data import ShardDataset
+
+    for shuffle in (False, True):
+        for flat_batch, table_batch in zip(
+                ShardDataset([folders["samples-arrow"]], 16, shuffle=shuffle, seed=4, max_map_segments=64),
+                ShardDataset([folders["table-arrow"]], 16, shuffle=shuffle, seed=4, max_map_segments=64),
+                strict=True):
+            assert list(flat_batch) == list(table_batch)
+            for k, v in flat_batch.items():
+                assert (v == table_batch[k]).all() if not hasattr(v, "dtype") or v.dtype == object else \
+                    v.numpy().tobytes() == table_batch[k].numpy().tobytes(), k
+
+
+def test_columns_documented_for_both_layouts() -> None:
+    from kemp_data.shards.schema import arrow_schema, maps_schema
+
+    table = arrow_schema(ALL, "table")
+    assert [n for n in COLUMNS if n not in PER_SAMPLE_MAP] == [n for n in table.names if n != "map_segment"]
+    assert table.metadata[b"kemp_map_layout"] == b"table"
+    assert maps_schema(ALL).metadata[b"kemp_table"] == b"maps"
