@@ -191,7 +191,8 @@ class ShardDataset(IterableDataset):
             # file since (`_identity`); the later epochs check its size (iter_batches' verify="size").
             identity = self._identity(folder, index)
             verify = "size" if identity is not None and self._verified.get((folder, index)) == identity else "crc"
-            for chunk in iter_batches(folder, READ_ROWS, self.columns, shards=[index], verify=verify):
+            for chunk in iter_batches(folder, READ_ROWS, self.columns, shards=[index], verify=verify,
+                                      map_segments=self.max_map_segments):
                 for name, limit in (("nbr_", self.max_neighbors), ("map_", self.max_map_segments)):
                     if limit is not None:
                         for col in chunk:

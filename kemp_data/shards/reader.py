@@ -6,6 +6,7 @@ import os
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -215,17 +216,21 @@ class _Groups:
         assert self._ipc is not None
         return int(self._ipc.num_record_batches)
 
-    def read(self, i: int) -> dict[str, np.ndarray]:
+    def read(self, i: int, arrow: Sequence[str] = ()) -> dict[str, Any]:
+        """Row group i as numpy arrays (the columns named in `arrow` as Arrow arrays, not converted)."""
         assert self._names is not None
         try:
             if self._pf is not None:
-                return _arrow_to_numpy(self._pf.read_row_group(i, columns=self._names))
-            assert self._ipc is not None
-            batch = self._ipc.get_batch(i)
-            batch.validate()
-            return _arrow_to_numpy(batch.select(self._names))
+                table: pa.Table | pa.RecordBatch = self._pf.read_row_group(i, columns=self._names)
+            else:
+                assert self._ipc is not None
+                table = self._ipc.get_batch(i)
+                table.validate()
+                table = table.select(self._names)
         except (OSError, pa.ArrowException) as exc:
             raise self._error(exc) from exc
+        raw = {n: table.column(n) for n in arrow}
+        return {**_arrow_to_numpy(table.drop_columns(list(arrow)) if arrow else table), **raw}
 
     def close(self) -> None:
         if self._source is not None:
@@ -233,35 +238,45 @@ class _Groups:
 
 
 _FRAME = ("origin_x", "origin_y", "origin_heading")
-_SEGMENT_READ = ("scenario_id", "xy", "valid", "prev_xy", "has_prev", "type", "feature_id")
+_SEGMENT_READ = ("scenario_id", "segment", "xy", "valid", "prev_xy", "has_prev", "type", "feature_id")
 
 
-def expand_group(samples: dict[str, np.ndarray], segments: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+def expand_group(samples: dict[str, np.ndarray], segments: dict[str, Any], where: str,
+                 map_segments: int | None = None) -> dict[str, np.ndarray]:
     """The per-sample map columns of one row group of a table-layout shard: its samples (scenario_id,
-    map_segment, origin_*) and the segments of the same scenes (their map table's row group)."""
-    seg_ids = segments["scenario_id"]
-    n = len(seg_ids)
-    starts = {}
-    if n:
-        first = np.flatnonzero(np.r_[True, seg_ids[1:] != seg_ids[:-1]])
-        starts = dict(zip(seg_ids[first].tolist(), first.tolist(), strict=True))
-    ids = samples["scenario_id"]
-    local = samples["map_segment"]
-    rows = np.full(local.shape, -1, np.int64)
-    used = local >= 0
-    if used.any():
-        try:
-            base = np.array([starts[x] for x in ids.tolist()], np.int64)
-        except KeyError as exc:
-            raise ShardError(f"{where}: no map table rows for scenario {exc.args[0]!r} of its samples") from None
-        rows = np.where(used, local + base[:, None], -1)
-        if rows.max() >= n:
+    map_segment, origin_*) and the segments of the same scenes (their map table's row group; its scenario_id
+    may be an Arrow array). A scene's rows start at its segment 0 and come in the order of its samples; a
+    scene without a map has none (and its samples only -1). `map_segments`: only each sample's nearest that many."""
+    starts = np.flatnonzero(segments["segment"] == 0)
+    ids, local = samples["scenario_id"], samples["map_segment"]
+    n = len(segments["segment"])
+    runs = list(_runs(ids))
+    with_map = [(a, b) for a, b in runs if b > a and local[a, 0] >= 0]
+    if len(with_map) != len(starts):
+        raise ShardError(f"{where}: {len(starts)} scenes in the map table, {len(with_map)} with map rows in its "
+                         "samples")
+    base = np.zeros(len(ids), np.int64)
+    if with_map:
+        seg_ids = segments["scenario_id"]
+        first_ids = (seg_ids.take(pa.array(starts)).to_pylist() if isinstance(seg_ids, (pa.Array, pa.ChunkedArray))
+                     else seg_ids[starts].tolist())
+        for (a, b), start, sid in zip(with_map, starts.tolist(), first_ids, strict=True):
+            if sid != ids[a]:
+                raise ShardError(f"{where}: map table rows of scenario {sid!r} where its samples have {ids[a]!r}")
+            base[a:b] = start
+    ends = np.r_[starts[1:], n] if len(starts) else starts
+    rows = np.where(local >= 0, local + base[:, None], -1)[:, :map_segments]
+    if with_map:
+        limit = np.zeros(len(ids), np.int64)
+        for (a, b), end in zip(with_map, ends.tolist(), strict=True):
+            limit[a:b] = end
+        if (rows >= limit[:, None]).any():
             raise ShardError(f"{where}: a sample's map_segment points past its scenario's map table rows")
     return expand_map(rows, samples["origin_x"], samples["origin_y"], samples["origin_heading"], segments)
 
 
-def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int,
-                      columns: Sequence[str] | None) -> Iterator[dict[str, np.ndarray]]:
+def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int, columns: Sequence[str] | None,
+                      map_segments: int | None = None) -> Iterator[dict[str, np.ndarray]]:
     """Batches of a shard of map layout "table": each row group of its samples with the map table's row
     group of the same scenes, the per-sample map columns computed from them (`expand_group`; `maps_path` None:
     no map column is wanted). `columns` may also name the stored `map_segment`."""
@@ -283,7 +298,10 @@ def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int,
         for g in range(len(samples)):
             part = samples.read(g)
             if maps is not None:
-                part.update(expand_group(part, maps.read(g), f"{maps_path} (row group {g})"))
+                part.update(expand_group(part, maps.read(g, arrow=("scenario_id",)), f"{maps_path} (row group {g})",
+                                         map_segments))
+            if map_segments is not None and "map_segment" in part:
+                part["map_segment"] = part["map_segment"][:, :map_segments]
             out = {n: part[n] for n in wanted if n in part}
             pending.append(out)
             rows += len(next(iter(out.values()))) if out else 0
@@ -362,6 +380,7 @@ def iter_batches(
     *,
     shards: Sequence[int] | None = None,
     verify: str = "crc",
+    map_segments: int | None = None,
 ) -> Iterator[dict[str, np.ndarray]]:
     """Yield dicts of numpy arrays (leading axis: samples, at most `batch_size`) from a shard folder.
 
@@ -371,11 +390,15 @@ def iter_batches(
     manifest's list, in the order given), so that several readers (data-loader workers) can split a folder
     between them. `verify` (one of VERIFY): what is checked of each file against the manifest before it is
     read; the default, its size and CRC-32C, means a damaged file is an error naming it, never other numbers.
+    `map_segments` keeps only each sample's nearest that many map segments (the map columns cut to that many
+    rows, 0: none; a folder of map layout "table" then computes only those).
     """
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
     if verify not in VERIFY:
         raise ValueError(f"verify must be one of {', '.join(VERIFY)}, not {verify!r}")
+    if map_segments is not None and map_segments < 0:
+        raise ValueError("map_segments must be >= 0")
     manifest = read_manifest(folder)
     entries = manifest["shards"]
     if shards is not None:
@@ -389,19 +412,29 @@ def iter_batches(
         if table:
             maps = (_checked(folder, entry["maps_file"], entry["maps_bytes"], entry["maps_crc32c"], verify)
                     if not columns or any(n in PER_SAMPLE_MAP for n in columns) else None)
-            yield from _iter_table_shard(path, maps, batch_size, columns)
-        elif path.suffix == ".parquet":
-            yield from _iter_parquet_file(path, batch_size, columns)
+            yield from _iter_table_shard(path, maps, batch_size, columns, map_segments)
+            continue
+        if path.suffix == ".parquet":
+            batches = _iter_parquet_file(path, batch_size, columns)
         elif path.suffix == ".arrow":
-            yield from _iter_arrow_file(path, batch_size, columns)
+            batches = _iter_arrow_file(path, batch_size, columns)
         elif path.suffix == ".npz":
-            data = _read_npz(path, columns)
-            n = len(next(iter(data.values()))) if data else 0
-            for start in range(0, n, batch_size):
-                yield {k: (v[start : start + batch_size].astype(object) if v.dtype.kind == "U"
-                           else v[start : start + batch_size]) for k, v in data.items()}
+            batches = _npz_batches(_read_npz(path, columns), batch_size)
         else:
             raise ShardError(f"{path}: unknown shard file type")
+        for batch in batches:
+            if map_segments is not None:
+                for name in (*PER_SAMPLE_MAP, "map_segment"):
+                    if name in batch:
+                        batch[name] = batch[name][:, :map_segments]
+            yield batch
+
+
+def _npz_batches(data: dict[str, np.ndarray], batch_size: int) -> Iterator[dict[str, np.ndarray]]:
+    n = len(next(iter(data.values()))) if data else 0
+    for start in range(0, n, batch_size):
+        yield {k: (v[start : start + batch_size].astype(object) if v.dtype.kind == "U"
+                   else v[start : start + batch_size]) for k, v in data.items()}
 
 
 def read_all(folder: str | os.PathLike[str], columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:

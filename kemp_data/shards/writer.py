@@ -119,7 +119,7 @@ def to_arrow(batch: dict[str, np.ndarray], schema: pa.Schema) -> pa.RecordBatch:
                 arr = pa.FixedSizeListArray.from_arrays(arr, type=t)
             arrays.append(arr)
         elif kind == _STRING:
-            arrays.append(pa.array([str(x) for x in a], pa.string()))
+            arrays.append(pa.array(a, pa.string()))  # str or object arrays, converted in C
         else:
             arrays.append(pa.array(np.ascontiguousarray(a), type=value_type))
     return pa.RecordBatch.from_arrays(arrays, schema=schema)

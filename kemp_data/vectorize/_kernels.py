@@ -375,12 +375,55 @@ def segment_rows(point_offsets, points, feature, first, length, prev, rows, out_
 
 
 @njit
-def expand_segments(seg_xy, seg_valid, seg_prev, seg_has_prev, seg_type, seg_id, index, ox, oy, cos_h, sin_h,
-                    out_xy, out_dir, out_valid, out_type, out_id):
+def segment_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, index, out_dir, out_len):
+    """Per row of a `segment_rows` table that `index` (K, M; -1 is padding) uses: out_dir (U, P, 2) float64, each
+    point's unit direction in the world frame as `gather_segments` computes it (from the previous point of its
+    run; a run's first point towards its successor; (0, 0) past the segment's end, for a one-point run and for
+    repeated points), and out_len (U,) its number of points (its valid points are a prefix of the row). Rows no
+    sample uses are left as they are, their out_len -1."""
+    n_u, p_cap = seg_valid.shape
+    for g in range(n_u):
+        out_len[g] = -1
+    for k in range(index.shape[0]):
+        for r in range(index.shape[1]):
+            g = index[k, r]
+            if g >= 0 and out_len[g] < 0:
+                _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, out_dir, out_len)
+
+
+@njit
+def _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, out_dir, out_len):
+    """One row of `segment_directions`."""
+    ln = 0
+    while ln < p_cap and seg_valid[g, ln]:
+        ln += 1
+    out_len[g] = ln
+    for q in range(p_cap):
+        ux, uy = 0.0, 0.0
+        if q < ln:
+            px, py = seg_xy[g, q, 0], seg_xy[g, q, 1]
+            if q > 0:
+                vx, vy = px - seg_xy[g, q - 1, 0], py - seg_xy[g, q - 1, 1]
+            elif seg_has_prev[g]:
+                vx, vy = px - seg_prev[g, 0], py - seg_prev[g, 1]
+            elif ln > 1:
+                vx, vy = seg_xy[g, 1, 0] - px, seg_xy[g, 1, 1] - py
+            else:
+                vx, vy = 0.0, 0.0
+            norm = np.sqrt(vx * vx + vy * vy)
+            if norm > 0:
+                ux, uy = vx / norm, vy / norm
+        out_dir[g, q, 0] = ux
+        out_dir[g, q, 1] = uy
+
+
+@njit
+def expand_segments(seg_xy, seg_dir, seg_len, seg_type, seg_id, index, ox, oy, cos_h, sin_h, out_xy, out_dir,
+                    out_valid, out_type, out_id):
     """Rows of a `segment_rows` table in each sample's frame: index (K, M) int rows of the table (-1: padding),
-    ox, oy, cos_h, sin_h (K,) the frames; writes out_xy, out_dir (K, M, P, 2) float32, out_valid (K, M, P),
-    out_type (K, M) int8, out_id (K, M) int64 exactly as `gather_segments` does from the scene (the same
-    arithmetic in the same order; a segment's valid points are a prefix of its row)."""
+    seg_dir and seg_len from `segment_directions`, ox, oy, cos_h, sin_h (K,) the frames; writes out_xy, out_dir
+    (K, M, P, 2) float32, out_valid (K, M, P), out_type (K, M) int8, out_id (K, M) int64 exactly as
+    `gather_segments` does from the scene (the same arithmetic in the same order)."""
     n_k, m_cap, p_cap = out_valid.shape
     for k in range(n_k):
         c, s, x0, y0 = cos_h[k], sin_h[k], ox[k], oy[k]
@@ -398,32 +441,18 @@ def expand_segments(seg_xy, seg_valid, seg_prev, seg_has_prev, seg_type, seg_id,
                 continue
             out_type[k, r] = seg_type[g]
             out_id[k, r] = seg_id[g]
-            ln = 0
-            while ln < p_cap and seg_valid[g, ln]:
-                ln += 1
+            ln = seg_len[g]
+            for q in range(ln):  # (branch-free loops: numba vectorizes them)
+                dx, dy = seg_xy[g, q, 0] - x0, seg_xy[g, q, 1] - y0
+                out_xy[k, r, q, 0] = c * dx + s * dy
+                out_xy[k, r, q, 1] = -s * dx + c * dy
+                out_valid[k, r, q] = True
+            for q in range(ln, p_cap):
+                out_xy[k, r, q, 0] = 0.0
+                out_xy[k, r, q, 1] = 0.0
+                out_valid[k, r, q] = False
             for q in range(p_cap):
-                ux, uy = 0.0, 0.0
-                if q < ln:
-                    px, py = seg_xy[g, q, 0], seg_xy[g, q, 1]
-                    dx, dy = px - x0, py - y0
-                    out_xy[k, r, q, 0] = c * dx + s * dy
-                    out_xy[k, r, q, 1] = -s * dx + c * dy
-                    out_valid[k, r, q] = True
-                    if q > 0:
-                        vx, vy = px - seg_xy[g, q - 1, 0], py - seg_xy[g, q - 1, 1]
-                    elif seg_has_prev[g]:
-                        vx, vy = px - seg_prev[g, 0], py - seg_prev[g, 1]
-                    elif ln > 1:
-                        vx, vy = seg_xy[g, 1, 0] - px, seg_xy[g, 1, 1] - py
-                    else:
-                        vx, vy = 0.0, 0.0
-                    norm = np.sqrt(vx * vx + vy * vy)
-                    if norm > 0:
-                        ux, uy = vx / norm, vy / norm
-                else:
-                    out_xy[k, r, q, 0] = 0.0
-                    out_xy[k, r, q, 1] = 0.0
-                    out_valid[k, r, q] = False
+                ux, uy = seg_dir[g, q, 0], seg_dir[g, q, 1]
                 out_dir[k, r, q, 0] = c * ux + s * uy
                 out_dir[k, r, q, 1] = -s * ux + c * uy
 

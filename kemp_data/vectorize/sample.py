@@ -134,10 +134,15 @@ def expand_map(rows: np.ndarray, origin_x: np.ndarray, origin_y: np.ndarray, ori
            "map_feature_id": np.empty((k, m), np.int64)}
     seg = {name: np.ascontiguousarray(segments[name]) for name in ("xy", "valid", "prev_xy", "has_prev", "type",
                                                                     "feature_id")}
-    _kernels.expand_segments(seg["xy"], seg["valid"], seg["prev_xy"], seg["has_prev"], seg["type"],
-                             seg["feature_id"], np.ascontiguousarray(rows), np.ascontiguousarray(origin_x, np.float64),
-                             np.ascontiguousarray(origin_y, np.float64), np.cos(heading), np.sin(heading),
-                             out["map_xy"], out["map_dir"], out["map_valid"], out["map_type"], out["map_feature_id"])
+    u = len(seg["valid"])
+    seg_dir, seg_len = np.empty((u, p, 2)), np.empty(u, np.int64)
+    # The directions of each table row used, once (a row serves every sample near it), then each sample's rotation.
+    rows = np.ascontiguousarray(rows)
+    _kernels.segment_directions(seg["xy"], seg["valid"], seg["prev_xy"], seg["has_prev"], rows, seg_dir, seg_len)
+    _kernels.expand_segments(seg["xy"], seg_dir, seg_len, seg["type"], seg["feature_id"], rows,
+                             np.ascontiguousarray(origin_x, np.float64), np.ascontiguousarray(origin_y, np.float64),
+                             np.cos(heading), np.sin(heading), out["map_xy"], out["map_dir"], out["map_valid"],
+                             out["map_type"], out["map_feature_id"])
     return out
 
 
@@ -244,9 +249,12 @@ def _samples(scene: Scene, t: np.ndarray, cfg: VectorizeConfig,
     chosen = np.empty((k, m_cap), np.int64)
     cnt = _kernels.nearest_segments(m.point_offsets, pts, feat, first, length, geometry, qx, qy, m_cap, chosen)
     if segments is not None:
-        used = np.unique(chosen[:, :cnt])  # every segment a sample uses, in map order
+        mark = np.zeros(len(feat) + 1, np.int32)  # every segment a sample uses, in map order
+        mark[chosen[:, :cnt]] = 1
+        used = np.flatnonzero(mark)
+        row_of = np.cumsum(mark, dtype=np.int32) - 1  # a used segment's row in the table
         rows = np.full((k, m_cap), -1, np.int32)
-        rows[:, :cnt] = np.searchsorted(used, chosen[:, :cnt])
+        rows[:, :cnt] = row_of[chosen[:, :cnt]]
         out["map_segment"] = rows
         u = len(used)
         seg_xy, seg_valid = np.empty((u, p_cap, 2)), np.empty((u, p_cap), np.bool_)

@@ -84,6 +84,11 @@ def test_table_layout_reads_as_the_per_sample_layout(folders: dict[str, Path], f
             assert len(got) == len(ref)
             for g, r in zip(got, ref, strict=True):
                 assert_same(g, r)
+    for cut in (0, 16):  # the nearest segments only: the table layout computes only those
+        for g, r in zip(iter_batches(table, 64, map_segments=cut), iter_batches(flat, 64, map_segments=cut),
+                        strict=True):
+            assert g["map_xy"].shape[1] == cut
+            assert_same(g, r)
     assert_same_tracks(flat, table)
     # the stored rows can be asked for by name
     rows = read_all(table, ["map_segment"])["map_segment"]

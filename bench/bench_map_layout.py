@@ -1,0 +1,182 @@
+"""Benchmark: the per-scenario map table (`--map-layout table`, schema version 3) against the map in every sample
+(`samples`, version 2), side by side in one run, by number of targets per scenario: conversion cost, the cost of
+each extra target, bytes, and what reading costs (iter_batches, every column; the torch loader, kemp-train's).
+
+    python bench/bench_map_layout.py [--scenarios 64] [--targets 4 8 all] [--repeat 3] [--workdir DIR] [--json FILE]
+
+Data: kemp's realistic synthetic WOMD scenarios (80 tracks x 91 steps, ~20,000 map points in ~210 features, ~1,160
+20-point segments; the generator of bench_womd_convert.py), one file of --scenarios scenarios per target setting:
+4 or 8 tracks_to_predict each, or `all` (every agent valid at the current step: `--targets all`, ~60-70 per
+scenario). Conversion: one fresh process per (targets, format, layout), interleaved in rounds (--repeat rounds);
+each process warms up on a small file (kernels loaded) and times 3 conversions of the file, one worker; the best
+of all is kept. CPU seconds of the converting process. Reading: fresh processes too, after a warm-up read, best
+of 3: `iter_batches(folder, 256)` (every column; the table layout expands each sample's map), and
+`kemp_model.data.ShardDataset` with kemp-train's columns (batch 32, shuffled, 64 map segments), whose rows
+per CPU-second are what one loader core feeds a GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FORMATS = ("parquet", "arrow")
+LAYOUTS = ("samples", "table")
+
+_CONVERT = r"""
+import json, os, sys, time
+from kemp_data.conversion import ConversionOptions, convert_womd
+from kemp_data.vectorize.config import VectorizeConfig
+warm, out, fmt, layout, targets, src = sys.argv[1:7]
+config = VectorizeConfig.for_dataset("womd", targets=targets)
+opts = ConversionOptions(fmt=fmt, map_layout=layout, overwrite=True)
+convert_womd([warm], out + "-warm", config, opts)
+cpu = wall = float("inf")
+for _ in range(3):
+    c, t = time.process_time(), time.perf_counter()
+    s = convert_womd([src], out, config, opts)
+    cpu, wall = min(cpu, time.process_time() - c), min(wall, time.perf_counter() - t)
+m = json.load(open(os.path.join(out, "manifest.json")))
+print(json.dumps({"cpu": cpu, "wall": wall, "scenarios": s.scenarios, "samples": s.samples,
+                  "samples_bytes": sum(x["bytes"] for x in m["shards"]),
+                  "maps_bytes": sum(x.get("maps_bytes", 0) for x in m["shards"]),
+                  "tracks_bytes": sum(x["tracks_bytes"] for x in m["shards"]),
+                  "segments": sum(x.get("maps_rows", 0) for x in m["shards"])}))
+"""
+
+_READ = r"""
+import json, sys, time
+from kemp_data.shards.reader import iter_batches
+folder = sys.argv[1]
+def read():
+    return sum(len(b["track_id"]) for b in iter_batches(folder, 256))
+read()
+best, n = float("inf"), 0
+for _ in range(3):
+    c = time.process_time()
+    n = read()
+    best = min(best, time.process_time() - c)
+out = {"iter_batches": {"cpu": best, "samples": n}}
+try:
+    from kemp_model.data import ShardDataset
+except ImportError:  # no torch
+    print(json.dumps(out)); raise SystemExit
+ds = ShardDataset([folder], 32, shuffle=True, seed=0, max_map_segments=64)
+def epoch(e):
+    ds.set_epoch(e)
+    return sum(len(b["hist_xy"]) for b in ds)
+epoch(0)
+best = float("inf")
+for e in range(1, 4):
+    c = time.process_time()
+    n = epoch(e)
+    best = min(best, time.process_time() - c)
+out["loader"] = {"cpu": best, "samples": n}
+print(json.dumps(out))
+"""
+
+
+def _run(script: str, *args: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", script, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"benchmark run failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _inputs(workdir: Path, scenarios: int, targets: list[str]) -> tuple[dict[str, Path], Path]:
+    from kemp_data.womd.synthetic import write_synthetic_file
+
+    files = {}
+    for t in targets:
+        k = 4 if t == "all" else int(t)
+        p = workdir / f"targets-{k}-{scenarios}.tfrecord"
+        if not p.exists():
+            write_synthetic_file(p, list(range(1000, 1000 + scenarios)), num_tracks=80, num_map_points=20_000,
+                                 num_to_predict=k)
+        files[t] = p
+    warm = workdir / "warm.tfrecord"
+    if not warm.exists():
+        write_synthetic_file(warm, [1], num_tracks=80, num_map_points=20_000, num_to_predict=4)
+    return files, warm
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenarios", type=int, default=64)
+    ap.add_argument("--targets", nargs="+", default=["4", "8", "all"], help="per scenario: a number, or all")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--workdir", type=Path, help="keep the generated input here (default: a temporary folder)")
+    ap.add_argument("--json", type=Path, help="also write the results as JSON")
+    args = ap.parse_args()
+
+    conv: dict[str, dict] = {}
+    reads: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory(prefix="kemp-map-layout-") as tmp_s:
+        tmp = Path(tmp_s)
+        workdir = args.workdir or tmp / "input"
+        workdir.mkdir(parents=True, exist_ok=True)
+        files, warm = _inputs(workdir, args.scenarios, args.targets)
+        keys = [(t, fmt, layout) for t in args.targets for fmt in FORMATS for layout in LAYOUTS]
+        for _ in range(args.repeat):
+            for t, fmt, layout in keys:
+                key = f"{t}/{fmt}/{layout}"
+                target_sel = "all" if t == "all" else "tracks_to_predict"
+                r = _run(_CONVERT, str(warm), str(tmp / key.replace("/", "-")), fmt, layout, target_sel, str(files[t]))
+                if key not in conv or r["cpu"] < conv[key]["cpu"]:
+                    conv[key] = r
+        for t, fmt, layout in keys:
+            key = f"{t}/{fmt}/{layout}"
+            reads[key] = _run(_READ, str(tmp / key.replace("/", "-")))
+
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
+          f"{platform.python_version()}; {args.scenarios} realistic synthetic scenarios per row, 1 worker, best of "
+          f"{args.repeat} processes x 3 conversions")
+    print()
+    print("| targets | samples / scenario | format | map layout | CPU ms / scenario | scenarios / CPU-s | "
+          "samples / CPU-s | kB / scenario (samples + maps + tracks) | segments / scenario |")
+    print("|---|---:|---|---|---:|---:|---:|---:|---:|")
+    for key, r in conv.items():
+        t, fmt, layout = key.split("/")
+        n = r["scenarios"]
+        kb = (r["samples_bytes"] + r["maps_bytes"] + r["tracks_bytes"]) / n / 1e3
+        seg = f"{r['segments'] / n:.0f}" if layout == "table" else ""
+        print(f"| {t} | {r['samples'] / n:.1f} | {fmt} | {layout} | {1e3 * r['cpu'] / n:.2f} | {n / r['cpu']:.0f} | "
+              f"{r['samples'] / r['cpu']:.0f} | {kb:.1f} | {seg} |")
+    numeric = [t for t in args.targets if t != "all"]
+    if len(numeric) >= 2:
+        lo, hi = numeric[0], numeric[-1]
+        print()
+        print(f"| format | map layout | CPU ms per extra target ({lo} -> {hi} targets) | kB per extra target |")
+        print("|---|---|---:|---:|")
+        for fmt in FORMATS:
+            for layout in LAYOUTS:
+                a, b = conv[f"{lo}/{fmt}/{layout}"], conv[f"{hi}/{fmt}/{layout}"]
+                dt = (b["samples"] - a["samples"]) / a["scenarios"]  # extra targets per scenario
+                ms = 1e3 * (b["cpu"] / b["scenarios"] - a["cpu"] / a["scenarios"]) / dt
+                kb = ((b["samples_bytes"] + b["maps_bytes"]) / b["scenarios"]
+                      - (a["samples_bytes"] + a["maps_bytes"]) / a["scenarios"]) / dt / 1e3
+                print(f"| {fmt} | {layout} | {ms:.3f} | {kb:.1f} |")
+    print()
+    print("| targets | format | map layout | iter_batches samples / CPU-s (every column) | "
+          "ShardDataset samples / CPU-s (kemp-train's columns) |")
+    print("|---|---|---|---:|---:|")
+    for key, r in reads.items():
+        t, fmt, layout = key.split("/")
+        it = r["iter_batches"]
+        loader = f"{r['loader']['samples'] / r['loader']['cpu']:.0f}" if "loader" in r else "(no torch)"
+        print(f"| {t} | {fmt} | {layout} | {it['samples'] / it['cpu']:.0f} | {loader} |")
+    if args.json:
+        args.json.write_text(json.dumps({"convert": conv, "read": reads}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
