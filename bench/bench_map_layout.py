@@ -3,6 +3,7 @@
 each extra target, bytes, and what reading costs (iter_batches, every column; the torch loader, kemp-train's).
 
     python bench/bench_map_layout.py [--scenarios 64] [--targets 4 8 all] [--repeat 3] [--workdir DIR] [--json FILE]
+                                     [--writers-only]
 
 Data: kemp's realistic synthetic WOMD scenarios (80 tracks x 91 steps, ~20,000 map points in ~210 features, ~1,160
 20-point segments; the generator of bench_womd_convert.py), one file of --scenarios scenarios per target setting:
@@ -13,6 +14,11 @@ of all is kept. CPU seconds of the converting process. Reading: fresh processes 
 of 3: `iter_batches(folder, 256)` (every column; the table layout expands each sample's map), and
 `kemp_model.data.ShardDataset` with kemp-train's columns (batch 32, shuffled, 64 map segments), whose rows
 per CPU-second are what one loader core feeds a GPU.
+
+First, with the first target setting, Parquet, map layout table: where the writer's time goes (each table's
+`ParquetWriter.write_table` CPU time per scenario, best of 3 conversions), each map-table column written alone,
+and kemp's Parquet writer settings against others on each of the three tables, interleaved (`--writers-only`:
+just that).
 """
 
 from __future__ import annotations
@@ -82,6 +88,71 @@ out["loader"] = {"cpu": best, "samples": n}
 print(json.dumps(out))
 """
 
+_WRITERS = r"""
+import collections, io, json, sys, time
+from pathlib import Path
+import pyarrow as pa, pyarrow.parquet as pq
+from kemp_data.conversion import ConversionOptions, convert_womd
+from kemp_data.shards.writer import ZSTD_LEVEL, _float_encodings
+from kemp_data.vectorize.config import VectorizeConfig
+warm, out, src = sys.argv[1:4]
+acc = collections.Counter()
+write_table = pq.ParquetWriter.write_table
+def timed(self, table, *a, **k):
+    c = time.process_time()
+    r = write_table(self, table, *a, **k)
+    meta = table.schema.metadata or {}
+    name = meta.get(b"kemp_table", b"samples").decode()  # (the tracks tables: "scenario-tracks")
+    acc[name] += time.process_time() - c
+    return r
+pq.ParquetWriter.write_table = timed
+opts = ConversionOptions(map_layout="table", overwrite=True)
+config = VectorizeConfig.for_dataset("womd")
+convert_womd([warm], out + "-warm", config, opts)
+best = None
+for _ in range(3):
+    acc.clear()
+    c = time.process_time()
+    n = convert_womd([src], out, config, opts).scenarios
+    total = time.process_time() - c
+    if best is None or total < best["total"]:
+        best = {"total": total, **acc}
+pq.ParquetWriter.write_table = write_table
+per = {k: 1e3 * v / n for k, v in best.items()}
+def cost(table, **kw):
+    args = dict(compression="zstd", compression_level=ZSTD_LEVEL, write_statistics=False, write_page_checksum=True,
+                use_dictionary=["scenario_id"] if "scenario_id" in table.schema.names else False,
+                column_encoding=_float_encodings(table.schema), row_group_size=1 << 30)
+    args.update(kw)
+    if args["compression"] != "zstd":
+        args.pop("compression_level")
+    t = float("inf")
+    for _ in range(5):
+        buf = io.BytesIO()
+        c = time.process_time()
+        pq.write_table(table, buf, **args)
+        t = min(t, time.process_time() - c)
+    return {"ms": 1e3 * t / n, "kB": len(buf.getvalue()) / n / 1e3}
+maps = pq.read_table(sorted(Path(out, "maps").glob("*.parquet"))[0])
+columns = {name: cost(maps.select([name])) for name in maps.schema.names}
+xy = maps.column("xy").combine_chunks().flatten().flatten()
+flat = pa.table({"xy": pa.FixedSizeListArray.from_arrays(xy, maps.schema.field("xy").type.list_size * 2)})
+columns["xy as a flat (40,) list"] = cost(flat, column_encoding={"xy.list.element": "BYTE_STREAM_SPLIT"})
+columns["xy, uncompressed"] = cost(maps.select(["xy"]), compression="none")
+settings = {"kemp's": {}, "data page version 2.0": {"data_page_version": "2.0"},
+            "8 MB pages": {"data_page_size": 8 << 20}, "no page checksums": {"write_page_checksum": False},
+            "write batches of 65,536": {"write_batch_size": 65536}}
+tables = {sub: pq.read_table(sorted(Path(out, sub).glob("*.parquet"))[0]) for sub in ("samples", "maps", "tracks")}
+by_setting: dict = {label: {} for label in settings}
+for _ in range(3):  # interleaved rounds, best of all
+    for label, kw in settings.items():
+        for sub, t in tables.items():
+            r = cost(t, **kw)
+            if sub not in by_setting[label] or r["ms"] < by_setting[label][sub]["ms"]:
+                by_setting[label][sub] = r
+print(json.dumps({"write_table_ms": per, "map_columns": columns, "settings": by_setting}))
+"""
+
 
 def _run(script: str, *args: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -116,6 +187,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--workdir", type=Path, help="keep the generated input here (default: a temporary folder)")
     ap.add_argument("--json", type=Path, help="also write the results as JSON")
+    ap.add_argument("--writers-only", action="store_true", help="only the Parquet writer's breakdown")
     args = ap.parse_args()
 
     conv: dict[str, dict] = {}
@@ -125,8 +197,10 @@ def main() -> None:
         workdir = args.workdir or tmp / "input"
         workdir.mkdir(parents=True, exist_ok=True)
         files, warm = _inputs(workdir, args.scenarios, args.targets)
-        keys = [(t, fmt, layout) for t in args.targets for fmt in FORMATS for layout in LAYOUTS]
-        for _ in range(args.repeat):
+        writers = _run(_WRITERS, str(warm), str(tmp / "writers"), str(files[args.targets[0]]))
+        keys = [] if args.writers_only else [(t, fmt, layout) for t in args.targets for fmt in FORMATS
+                                             for layout in LAYOUTS]
+        for _ in range(args.repeat if keys else 0):
             for t, fmt, layout in keys:
                 key = f"{t}/{fmt}/{layout}"
                 target_sel = "all" if t == "all" else "tracks_to_predict"
@@ -137,6 +211,12 @@ def main() -> None:
             key = f"{t}/{fmt}/{layout}"
             reads[key] = _run(_READ, str(tmp / key.replace("/", "-")))
 
+    _print_writers(writers, args.targets[0])
+    if args.json:
+        args.json.write_text(json.dumps({"convert": conv, "read": reads, "writers": writers}, indent=2))
+    if args.writers_only:
+        return
+    print()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
           f"{platform.python_version()}; {args.scenarios} realistic synthetic scenarios per row, 1 worker, best of "
           f"{args.repeat} processes x 3 conversions")
@@ -174,8 +254,24 @@ def main() -> None:
         it = r["iter_batches"]
         loader = f"{r['loader']['samples'] / r['loader']['cpu']:.0f}" if "loader" in r else "(no torch)"
         print(f"| {t} | {fmt} | {layout} | {it['samples'] / it['cpu']:.0f} | {loader} |")
-    if args.json:
-        args.json.write_text(json.dumps({"convert": conv, "read": reads}, indent=2))
+
+
+def _print_writers(w: dict, targets: str) -> None:
+    t = w["write_table_ms"]
+    print(f"Parquet, map layout table, {targets} targets: CPU ms per scenario: conversion {t['total']:.2f}; "
+          f"write_table of the samples {t.get('samples', 0):.2f}, the map table {t.get('maps', 0):.2f}, the tracks "
+          f"table {t.get('scenario-tracks', 0):.2f}")
+    print()
+    print("| map table column, written alone | ms / scenario | kB / scenario |")
+    print("|---|---:|---:|")
+    for name, r in w["map_columns"].items():
+        print(f"| {name} | {r['ms']:.3f} | {r['kB']:.1f} |")
+    print()
+    print("| Parquet writer settings, each table written alone | samples: ms (kB) / scenario | maps | tracks |")
+    print("|---|---:|---:|---:|")
+    for label, r in w["settings"].items():
+        cells = " | ".join(f"{r[sub]['ms']:.3f} ({r[sub]['kB']:.1f})" for sub in ("samples", "maps", "tracks"))
+        print(f"| {label} | {cells} |")
 
 
 if __name__ == "__main__":

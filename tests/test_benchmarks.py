@@ -55,3 +55,18 @@ def test_bench_loader(tmp_path: Path) -> None:
     report = json.loads((tmp_path / "d.json").read_text())
     assert report["samples_per_epoch"] == 8 and len(report["rows"]) == 12
     assert all(row["this checkout"]["per_cpu_s"] > 0 for row in report["rows"])
+
+
+@pytest.mark.slow  # ~20 child processes converting and reading realistic scenarios
+def test_bench_map_layout(tmp_path: Path) -> None:
+    out = run_bench("bench_map_layout.py", "--workdir", str(tmp_path), "--scenarios", "2", "--targets", "2", "3",
+                    "--repeat", "1", "--json", str(tmp_path / "m.json"))
+    assert "| 3 | 3.0 | arrow | table |" in out and "| parquet | table |" in out
+    assert "| xy as a flat (40,) list |" in out and "| no page checksums |" in out
+    report = json.loads((tmp_path / "m.json").read_text())
+    assert set(report["convert"]) == {f"{t}/{f}/{m}" for t in ("2", "3") for f in ("parquet", "arrow")
+                                      for m in ("samples", "table")}
+    for key, r in report["convert"].items():
+        assert r["scenarios"] == 2 and r["samples"] == 2 * int(key.split("/")[0])
+        assert (r["maps_bytes"] > 0) == key.endswith("/table")
+    assert all(r["iter_batches"]["samples"] == report["convert"][k]["samples"] for k, r in report["read"].items())

@@ -242,3 +242,17 @@ def test_columns_documented_for_both_layouts() -> None:
     assert [n for n in COLUMNS if n not in PER_SAMPLE_MAP] == [n for n in table.names if n != "map_segment"]
     assert table.metadata[b"kemp_map_layout"] == b"table"
     assert maps_schema(ALL).metadata[b"kemp_table"] == b"maps"
+
+
+def test_the_docs_share_of_the_map_in_a_sample() -> None:
+    """docs/shards.md#map-layout: the five map columns are 89 of the 113 kB of a sample's arrays (WOMD defaults)."""
+    from kemp_data.shards.schema import columns
+
+    from _support.paths import REPO_ROOT
+
+    sizes = {n: np.dtype(d).itemsize * int(np.prod(s)) for n, (d, s) in
+             columns(VectorizeConfig.for_dataset("womd")).items() if d.kind != "U"}
+    total, mapped = sum(sizes.values()), sum(sizes[n] for n in PER_SAMPLE_MAP)
+    claim = f"the five map columns are {mapped / 1e3:.0f} of the\n{total / 1e3:.0f} kB of a sample's arrays " \
+            f"({100 * mapped / total:.0f}%)"
+    assert claim in (REPO_ROOT / "docs" / "shards.md").read_text()

@@ -156,6 +156,8 @@ def truth(ran: tuple[list[Ran], Path]) -> dict:
         "shape": {k: tuple(v["shape"]) for k, v in manifest["columns"].items()},
         "manifest": manifest,
         "arrow_manifest": json.loads((work / "out" / "shards-arrow" / "manifest.json").read_text()),
+        "table_manifest": json.loads((work / "out" / "shards-table" / "manifest.json").read_text()),
+        "first_sample_segments": int((read_all(folder, ["map_valid"])["map_valid"][0].any(axis=1)).sum()),
     }
 
 
@@ -333,6 +335,18 @@ def _check_datasets_ipc(out: str, t: dict) -> None:
     assert _value(out, "batch") == f"{_shape(k, *s['hist_xy'])} {_shape(k, *s['fut_xy'])}"
 
 
+def _check_map_table(out: str, t: dict) -> None:
+    m = t["table_manifest"]
+    assert m["map_layout"] == "table" and m["totals"]["samples"] == t["samples"]
+    assert _value(out, "samples") == f"{t['samples']} map_segment: fixed_size_list<element: int32 not null>" \
+                                      f"[{t['shape']['map_xy'][0]}]"
+    rows = sum(s["maps_rows"] for s in m["shards"])
+    assert _value(out, "maps") == f"{rows} rows; " + "DOUBLE" + "".join(f"[{d}]" for d in reversed(
+        t["shape"]["map_xy"][1:]))
+    assert _value(out, "same arrays as out/shards") == "True"
+    assert _value(out, "sample 0") == f"{t['first_sample_segments']} segments; its map_xy: True"
+
+
 def _check_verify(out: str, t: dict) -> None:
     files = 2 * t["shards"]
     assert out.splitlines() == [f"out/shards: ok ({files} file(s) match the manifest)",
@@ -359,6 +373,7 @@ CHECKS: dict[str, Callable[[str, dict], None]] = {
     "duckdb_functions()": _check_duckdb_no_ipc,
     'load_dataset("arrow", data_dir="out/shards-arrow/samples"': _check_datasets_ipc,
     "kemp-shards verify out/shards": _check_verify,
+    'ds.dataset("out/shards-table/maps")': _check_map_table,
     "page_checksum_verification=True": _check_page_crcs,
 }
 
