@@ -73,7 +73,10 @@ def info(folder: Path, quiet: bool, json_path: Path | None) -> None:
             f"{folder}: kemp shards, schema version {d['schema_version']} (written by kemp {d['kemp_version']})",
             f"  dataset {d['dataset']}, format {d['format']} ({d['compression']}), {d['shards']} shard(s)",
             f"  scenarios {d['scenarios']:,}, samples {d['samples']:,}, from {d['sources']} source file(s)",
-            f"  bytes {d['bytes']['total']:,} (samples {d['bytes']['samples']:,}, tracks {d['bytes']['tracks']:,})",
+            f"  bytes {d['bytes']['total']:,} (samples {d['bytes']['samples']:,}, tracks {d['bytes']['tracks']:,}"
+            + (f", maps {d['bytes']['maps']:,}" if "maps" in d["bytes"] else "") + ")",
+            f"  map layout {d['map_layout']}" + (f": {d['map_segments']:,} map segments in maps/"
+                                                 if d["map_layout"] == "table" else ": the map in every sample"),
             f"  config: history {cfg['num_history']}, future {cfg['num_future']}, targets {cfg['targets']}"
             + (f" of type {', '.join(t.lower() for t in cfg['target_types'])}" if cfg["target_types"] else "")
             + f", neighbours {cfg['max_neighbors']}, map segments {cfg['max_polylines']} x "

@@ -114,6 +114,10 @@ def test_table_layout_folder_is_checked_and_smaller(folders: dict[str, Path], fm
     info = json.loads(cli("kemp-shards", "info", table, "--json", "-").stdout)
     assert info["map_layout"] == "table" and info["map_segments"] == maps.count_rows()
     assert info["bytes"]["total"] == info["bytes"]["samples"] + info["bytes"]["tracks"] + info["bytes"]["maps"]
+    text = cli("kemp-shards", "info", table).stdout
+    assert f"map layout table: {maps.count_rows():,} map segments in maps/" in text
+    assert f"maps {info['bytes']['maps']:,})" in text and "schema version 3" in text
+    assert "map layout samples: the map in every sample" in cli("kemp-shards", "info", flat).stdout
     flat_info = F.describe(flat)
     assert flat_info["map_layout"] == "samples"
     # every target of a scene shares its segments: with all agents as targets the samples and maps take less than
