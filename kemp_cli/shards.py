@@ -101,7 +101,7 @@ def verify(folder: Path, quiet: bool, json_path: Path | None) -> None:
       kemp-shards verify shards/val
     """
     from kemp_data.shards.folder import verify as verify_folder
-    from kemp_data.shards.manifest import read_manifest
+    from kemp_data.shards.manifest import file_entries, read_manifest
 
     output = Output(quiet, json_path)
     with fail_on_error():
@@ -112,7 +112,7 @@ def verify(folder: Path, quiet: bool, json_path: Path | None) -> None:
         if problems:
             sys.exit(1)
         m = read_manifest(folder)
-        output.say(f"{folder}: ok ({2 * len(m['shards'])} file(s) match the manifest)")
+        output.say(f"{folder}: ok ({sum(1 for _ in file_entries(m))} file(s) match the manifest)")
 
 
 @main.command("merge")

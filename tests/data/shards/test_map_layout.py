@@ -105,6 +105,8 @@ def test_table_layout_folder_is_checked_and_smaller(folders: dict[str, Path], fm
         assert shard["maps_file"] == "maps/" + Path(shard["file"]).name
         assert file_rows(table / shard["maps_file"]) == shard["maps_rows"] > 0
     assert F.verify(table) == []
+    assert cli("kemp-shards", "verify", table).stdout.strip() == \
+        f"{table}: ok ({3 * len(m['shards'])} file(s) match the manifest)"
     # the samples table lacks the map arrays; the maps table is one table of SEGMENT_COLUMNS for table tools
     samples = ds.dataset(table / "samples", format="ipc" if fmt == "arrow" else "parquet")
     assert "map_segment" in samples.schema.names and not set(PER_SAMPLE_MAP) & set(samples.schema.names)
@@ -260,3 +262,21 @@ def test_the_docs_share_of_the_map_in_a_sample() -> None:
     claim = f"the five map columns are {mapped / 1e3:.0f} of the\n{total / 1e3:.0f} kB of a sample's arrays " \
             f"({100 * mapped / total:.0f}%)"
     assert claim in (REPO_ROOT / "docs" / "shards.md").read_text()
+
+
+def test_argoverse_2_real_scenario_in_both_layouts(tmp_path: Path) -> None:
+    """av2-api's real test scenario (map from its JSON), its scored tracks as targets: the same arrays from both
+    layouts."""
+    from kemp_data.conversion import convert_av2
+
+    from _support.paths import shared_data_dir
+
+    src = shared_data_dir() / "av2"
+    if not src.is_dir():
+        pytest.skip(f"{src}: the shared data's real Argoverse 2 scenario is not here")
+    for layout in ("samples", "table"):
+        convert_av2([src], tmp_path / layout, targets="scored", options=ConversionOptions(map_layout=layout))
+    want = read_all(tmp_path / "samples")
+    assert len(want["track_id"]) > 1 and want["map_valid"].any()
+    assert_same(read_all(tmp_path / "table"), want)
+    assert F.verify(tmp_path / "table") == []
