@@ -375,25 +375,11 @@ def segment_rows(point_offsets, points, feature, first, length, prev, rows, out_
 
 
 @njit
-def segment_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, index, out_dir, out_len):
-    """Per row of a `segment_rows` table that `index` (K, M; -1 is padding) uses: out_dir (U, P, 2) float64, each
-    point's unit direction in the world frame as `gather_segments` computes it (from the previous point of its
-    run; a run's first point towards its successor; (0, 0) past the segment's end, for a one-point run and for
-    repeated points), and out_len (U,) its number of points (its valid points are a prefix of the row). Rows no
-    sample uses are left as they are, their out_len -1."""
-    n_u, p_cap = seg_valid.shape
-    for g in range(n_u):
-        out_len[g] = -1
-    for k in range(index.shape[0]):
-        for r in range(index.shape[1]):
-            g = index[k, r]
-            if g >= 0 and out_len[g] < 0:
-                _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, out_dir, out_len)
-
-
-@njit
 def _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, out_dir, out_len):
-    """One row of `segment_directions`."""
+    """Row g of a `segment_rows` table: out_dir[g] (P, 2) float64, each point's unit direction in the world frame as
+    `gather_segments` computes it (from the previous point of its run; a run's first point towards its
+    successor; (0, 0) past the segment's end, for a one-point run and for repeated points), and out_len[g] its
+    number of points (its valid points are a prefix of the row)."""
     ln = 0
     while ln < p_cap and seg_valid[g, ln]:
         ln += 1
@@ -418,13 +404,17 @@ def _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, out_dir
 
 
 @njit
-def expand_segments(seg_xy, seg_dir, seg_len, seg_type, seg_id, index, ox, oy, cos_h, sin_h, out_xy, out_dir,
-                    out_valid, out_type, out_id):
+def expand_segments(seg_xy, seg_valid, seg_prev, seg_has_prev, seg_type, seg_id, index, ox, oy, cos_h, sin_h,
+                    seg_dir, seg_len, out_xy, out_dir, out_valid, out_type, out_id):
     """Rows of a `segment_rows` table in each sample's frame: index (K, M) int rows of the table (-1: padding),
-    seg_dir and seg_len from `segment_directions`, ox, oy, cos_h, sin_h (K,) the frames; writes out_xy, out_dir
-    (K, M, P, 2) float32, out_valid (K, M, P), out_type (K, M) int8, out_id (K, M) int64 exactly as
-    `gather_segments` does from the scene (the same arithmetic in the same order)."""
+    ox, oy, cos_h, sin_h (K,) the frames; writes out_xy, out_dir (K, M, P, 2) float32, out_valid (K, M, P),
+    out_type (K, M) int8, out_id (K, M) int64 exactly as `gather_segments` does from the scene (the same
+    arithmetic in the same order). seg_dir (U, P, 2) float64 and seg_len (U,) int64 are scratch: a row's world
+    directions and length, computed where a sample first uses it (`_row_directions`; the row is then in the
+    cache for the scene's other samples) and rotated for each."""
     n_k, m_cap, p_cap = out_valid.shape
+    for g in range(len(seg_len)):
+        seg_len[g] = -1
     for k in range(n_k):
         c, s, x0, y0 = cos_h[k], sin_h[k], ox[k], oy[k]
         for r in range(m_cap):
@@ -439,6 +429,8 @@ def expand_segments(seg_xy, seg_dir, seg_len, seg_type, seg_id, index, ox, oy, c
                 out_type[k, r] = 0
                 out_id[k, r] = -1
                 continue
+            if seg_len[g] < 0:
+                _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, seg_dir, seg_len)
             out_type[k, r] = seg_type[g]
             out_id[k, r] = seg_id[g]
             ln = seg_len[g]

@@ -135,14 +135,11 @@ def expand_map(rows: np.ndarray, origin_x: np.ndarray, origin_y: np.ndarray, ori
     seg = {name: np.ascontiguousarray(segments[name]) for name in ("xy", "valid", "prev_xy", "has_prev", "type",
                                                                     "feature_id")}
     u = len(seg["valid"])
-    seg_dir, seg_len = np.empty((u, p, 2)), np.empty(u, np.int64)
-    # The directions of each table row used, once (a row serves every sample near it), then each sample's rotation.
-    rows = np.ascontiguousarray(rows)
-    _kernels.segment_directions(seg["xy"], seg["valid"], seg["prev_xy"], seg["has_prev"], rows, seg_dir, seg_len)
-    _kernels.expand_segments(seg["xy"], seg_dir, seg_len, seg["type"], seg["feature_id"], rows,
-                             np.ascontiguousarray(origin_x, np.float64), np.ascontiguousarray(origin_y, np.float64),
-                             np.cos(heading), np.sin(heading), out["map_xy"], out["map_dir"], out["map_valid"],
-                             out["map_type"], out["map_feature_id"])
+    _kernels.expand_segments(seg["xy"], seg["valid"], seg["prev_xy"], seg["has_prev"], seg["type"], seg["feature_id"],
+                             np.ascontiguousarray(rows), np.ascontiguousarray(origin_x, np.float64),
+                             np.ascontiguousarray(origin_y, np.float64), np.cos(heading), np.sin(heading),
+                             np.empty((u, p, 2)), np.empty(u, np.int64), out["map_xy"], out["map_dir"],
+                             out["map_valid"], out["map_type"], out["map_feature_id"])
     return out
 
 
