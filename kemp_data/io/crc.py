@@ -28,6 +28,27 @@ def _square(matrix: list[int]) -> list[int]:
 
 
 _ZEROS_OPS: list[list[int]] = []  # _ZEROS_OPS[k]: the operator for appending 2^k zero bytes
+_ZEROS_TABLES: list[tuple[list[int], ...]] = []  # _ZEROS_TABLES[k]: that operator as 4 byte tables (`_tables`)
+
+
+def _tables(matrix: list[int]) -> tuple[list[int], ...]:
+    """`matrix` as four 256-entry tables, one per byte of the vector: matrix times v is
+    t[0][v & 255] ^ t[1][(v >> 8) & 255] ^ t[2][(v >> 16) & 255] ^ t[3][v >> 24], 4 lookups instead of up to 32
+    column XORs (a combine costs ~4 us instead of ~50 in Python: once per record of a file's running CRC)."""
+    out = []
+    for j in range(4):
+        t = [0] * 256
+        for b in range(1, 256):
+            low = (b & -b).bit_length() - 1  # the lowest set bit
+            t[b] = t[b & (b - 1)] ^ matrix[8 * j + low]
+        out.append(t)
+    return tuple(out)
+
+
+def _zeros_tables(k: int) -> tuple[list[int], ...]:
+    while len(_ZEROS_TABLES) <= k:
+        _ZEROS_TABLES.append(_tables(_zeros_op(len(_ZEROS_TABLES))))
+    return _ZEROS_TABLES[k]
 
 
 def _zeros_op(k: int) -> list[int]:
@@ -44,15 +65,16 @@ def _zeros_op(k: int) -> list[int]:
 def crc32c_combine(crc_a: int, crc_b: int, len_b: int) -> int:
     """The CRC-32C of the concatenation a + b, given crc(a), crc(b) and the byte length of b.
 
-    Costs one 32x32 bit-matrix product per set bit of `len_b` (the operators are computed once), some tens of
-    microseconds: cheaper than a second pass over a megabyte.
+    Costs one 32x32 bit-matrix product per set bit of `len_b`, as 4 table lookups (the operators and their
+    tables are computed once), a few microseconds: far cheaper than a second pass over a megabyte.
     """
     if len_b < 0:
         raise ValueError(f"length must be >= 0, not {len_b}")
     k = 0
     while len_b:
         if len_b & 1:
-            crc_a = _times(_zeros_op(k), crc_a)
+            t0, t1, t2, t3 = _zeros_tables(k)
+            crc_a = t0[crc_a & 255] ^ t1[(crc_a >> 8) & 255] ^ t2[(crc_a >> 16) & 255] ^ t3[crc_a >> 24]
         len_b >>= 1
         k += 1
     return crc_a ^ crc_b
