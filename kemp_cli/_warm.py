@@ -34,13 +34,15 @@ def _synthetic_payload(num_to_predict: int) -> bytes:
 
 
 def _warm_conversion(work: Path) -> None:
-    """What kemp-preprocess womd runs after decoding: the Scene checks, vectorizing, the shards."""
-    from kemp_data.conversion import convert_womd
+    """What kemp-preprocess womd runs after decoding: the Scene checks, vectorizing (both map layouts), the
+    shards."""
+    from kemp_data.conversion import ConversionOptions, convert_womd
     from kemp_data.io.tfrecord import write_tfrecord
 
     raw = work / "warm-up.tfrecord"
     write_tfrecord(raw, [_synthetic_payload(2)], overwrite=True)
     convert_womd([raw], work / "shards", decoder="protobuf")
+    convert_womd([raw], work / "shards-table", options=ConversionOptions(map_layout="table"), decoder="protobuf")
 
 
 def _warm_scoring(work: Path) -> None:

@@ -10,7 +10,7 @@ import contextlib
 
 from kemp_data.shards.tracks import ScenarioTracks, _scene_row
 from kemp_data.vectorize.config import VectorizeConfig
-from kemp_data.vectorize.sample import vectorize_scene
+from kemp_data.vectorize.sample import vectorize_scene, vectorize_scene_table
 from kemp_data.womd.adapter import decode_scenario
 from kemp_data.womd.synthetic import make_scenario
 
@@ -23,6 +23,7 @@ def warm_up() -> None:
     _scene_row(scene)  # what the converters' tracks writer gathers
     for targets in ("tracks_to_predict", "all"):
         vectorize_scene(scene, VectorizeConfig.for_dataset("womd", targets=targets))
+    vectorize_scene_table(scene, VectorizeConfig.for_dataset("womd"))  # --map-layout table
 
 with contextlib.suppress(Exception):  # a failed warm-up only costs the time it would have saved
     warm_up()

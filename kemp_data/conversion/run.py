@@ -113,7 +113,8 @@ def convert(
             for tmp in staging.rglob(".*.tmp-*"):
                 tmp.unlink()  # what a killed run was writing
             changed: list[str] = []
-            kept = kept_shards(staging, tasks, changed) if continue_from is not None else {}
+            kept = (kept_shards(staging, tasks, changed, map_layout=opts.map_layout) if continue_from is not None
+                    else {})
             summary.resumed_shards, summary.changed_inputs = len(kept), changed
             job = Job(dataset=dataset, reader=reader, config=config, fmt=fmt, staging=str(staging),
                       grouped=group is not None, compression=compression, map_layout=opts.map_layout)

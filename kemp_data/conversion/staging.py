@@ -189,10 +189,11 @@ def input_changed(f: InputFile) -> bool:
         return True  # gone or unreadable: convert it again (and fail there, naming it)
 
 
-def kept_shards(staging: Path, tasks: Sequence[ShardTask],
-                 changed: list[str] | None = None) -> dict[int, SourceResult]:
+def kept_shards(staging: Path, tasks: Sequence[ShardTask], changed: list[str] | None = None, *,
+                map_layout: str = "samples") -> dict[int, SourceResult]:
     """The finished shards of an interrupted run whose files still match their done-files and whose inputs have
-    not changed since (the inputs that have are appended to `changed`)."""
+    not changed since (the inputs that have are appended to `changed`); a shard of the run's map layout only
+    (with its map table exactly where the layout is "table")."""
     kept: dict[int, SourceResult] = {}
     for task in tasks:
         done = done_file(staging, task.name)
@@ -202,7 +203,7 @@ def kept_shards(staging: Path, tasks: Sequence[ShardTask],
             continue  # not finished (or its record is damaged): convert it again
         ok = all((staging / f).is_file() and (staging / f).stat().st_size == size and crc32c_file(staging / f) == crc
                  for f, size, crc in result.files())
-        if ok and result.shard == task.name:
+        if ok and result.shard == task.name and bool(result.maps_file) == (map_layout == "table"):
             stale = [f.path for f in result.input_files() if input_changed(f)]
             if stale:
                 if changed is not None:

@@ -43,7 +43,7 @@ from kemp_data.shards.manifest import (
     read_manifest,
     verify_file,
 )
-from kemp_data.shards.reader import file_rows, iter_batches, iter_scenes_stored
+from kemp_data.shards.reader import Scenes, file_rows, iter_batches, iter_groups_stored
 from kemp_data.shards.schema import COLUMNS, SCHEMA_NAME, SCHEMA_VERSION, columns, schema_version
 from kemp_data.shards.tracks import ScenarioTracks, TracksWriter, read_tracks_file
 from kemp_data.shards.writer import ShardWriter
@@ -362,23 +362,25 @@ def _rewrite(folder: Path, manifest: dict[str, Any], outputs: Sequence[_Builder]
         with contextlib.ExitStack() as stack:
             sinks = [stack.enter_context(b.shard(sources)) for b in outputs]
             kept: list[dict[str, set[int]]] = [{} for _ in outputs]
-            # A folder of map layout "table" is rewritten scene by scene, as stored: its samples with their rows
-            # of the map table (cut to the segments the kept samples use), never expanded.
-            batches: Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]] = (
-                iter_scenes_stored(folder, index) if map_layout(manifest) == "table"
-                else ((b, None) for b in iter_batches(folder, 1024, shards=[index])))
-            for batch, segments in batches:
+            # A folder of map layout "table" is rewritten as stored, a row group at a time and then scene by scene:
+            # the samples kept with their rows of the map table (cut to the segments they use), never expanded.
+            groups: Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None, Scenes]] = (
+                iter_groups_stored(folder, index) if map_layout(manifest) == "table"
+                else ((b, None, [(0, len(b["track_id"]), 0, 0)]) for b in iter_batches(folder, 1024, shards=[index])))
+            for batch, segments, scenes in groups:
                 dest = np.array([-1 if (k := route_scenario(str(s))) is None else k for s in batch["scenario_id"]],
                                 np.int64)
                 mask = keep_samples(batch) if keep_samples is not None else np.ones(len(dest), bool)
-                for k, sink in enumerate(sinks):
-                    rows = (dest == k) & mask
-                    if rows.any():
-                        part = _take(batch, rows)
+                for a, b, s0, s1 in scenes:
+                    for k, sink in enumerate(sinks):
+                        rows = (dest[a:b] == k) & mask[a:b]
+                        if not rows.any():
+                            continue
+                        part = _take({name: v[a:b] for name, v in batch.items()}, rows)
                         if segments is None:
                             sink.samples(part)
                         else:
-                            sink.samples(*_used_segments(part, segments))
+                            sink.samples(*_used_segments(part, {name: v[s0:s1] for name, v in segments.items()}))
                         for sid, tid in zip(part["scenario_id"], part["track_id"], strict=True):
                             kept[k].setdefault(str(sid), set()).add(int(tid))
             for st in read_tracks_file(tracks_path):

@@ -178,7 +178,8 @@ def _read_npz(path: Path, columns: Sequence[str] | None) -> dict[str, np.ndarray
 class _Groups:
     """The row groups (Parquet) or record batches (Arrow IPC) of one table file, read one at a time."""
 
-    def __init__(self, path: Path, version: int) -> None:
+    def __init__(self, path: Path, version: int, table: str | None = None) -> None:
+        """`table`: "maps" for a map table, "samples" for a samples file of map layout "table", None for any."""
         self.path = path
         self._source: pa.MemoryMappedFile | None = None
         self._pf: pq.ParquetFile | None = None
@@ -195,7 +196,20 @@ class _Groups:
         except (OSError, pa.ArrowException) as exc:
             self.close()
             raise self._error(exc) from exc
-        _check_schema_metadata(path, self.schema, version)
+        try:
+            _check_schema_metadata(path, self.schema, version)
+            if table is not None:
+                meta = self.schema.metadata or {}
+                kind = meta.get(b"kemp_table", b"samples").decode(errors="replace")
+                need = _SEGMENT_READ if table == "maps" else ("scenario_id", "map_segment", *_FRAME)
+                missing = [n for n in need if self.schema.get_field_index(n) < 0]
+                if kind != table or missing:
+                    raise ShardError(f"{path}: not a {'map table' if table == 'maps' else 'samples file'} of map "
+                                     f"layout 'table' (it holds a {kind!r} table"
+                                     + (f" without {', '.join(missing)})" if missing else ")"))
+        except ShardError:
+            self.close()
+            raise
 
     def _error(self, exc: BaseException) -> ShardError:
         return (_arrow_error if self.path.suffix == ".arrow" else _parquet_error)(self.path, exc)
@@ -241,37 +255,52 @@ _FRAME = ("origin_x", "origin_y", "origin_heading")
 _SEGMENT_READ = ("scenario_id", "segment", "xy", "valid", "prev_xy", "has_prev", "type", "feature_id")
 
 
+Scenes = list[tuple[int, int, int, int]]  # per scene: first sample, end, first map row, end (`scene_rows`)
+
+
+def scene_rows(samples: dict[str, np.ndarray], segments: dict[str, Any],
+               where: str) -> tuple[Scenes, np.ndarray]:
+    """The scenes of one row group of a table-layout shard, matched to their rows of the map table's row group
+    of the same index: [(first sample, end, first map row, end)] in order, and each sample's first map row
+    (K,). A scene is a run of its samples' scenario_id (the writer never puts two scenes of one id next to
+    each other in a group); its map rows start at its segment 0 and come in the order of its samples; a scene
+    without a map has none, and only -1 in its map_segment. Every map_segment is checked to name a row of its
+    own scene (or -1): a damaged file is a ShardError naming `where`, never a read out of bounds."""
+    starts = np.flatnonzero(np.asarray(segments["segment"]) == 0)
+    ids, local = samples["scenario_id"], samples["map_segment"]
+    n = len(segments["segment"])
+    runs = list(_runs(ids))
+    has_map = [b > a and local.shape[1] > 0 and local[a, 0] >= 0 for a, b in runs]
+    if sum(has_map) != len(starts):
+        raise ShardError(f"{where}: {len(starts)} scenes in the map table, {sum(has_map)} with map rows in its "
+                         "samples")
+    ends = np.r_[starts[1:], n].astype(np.int64) if len(starts) else starts
+    seg_ids = segments["scenario_id"]
+    first_ids = (seg_ids.take(pa.array(starts)).to_pylist() if isinstance(seg_ids, (pa.Array, pa.ChunkedArray))
+                 else np.asarray(seg_ids)[starts].tolist())
+    scenes, base, limit = [], np.zeros(len(ids), np.int64), np.zeros(len(ids), np.int64)
+    found = iter(zip(starts.tolist(), ends.tolist(), first_ids, strict=True))
+    for (a, b), mapped in zip(runs, has_map, strict=True):
+        s0 = s1 = 0
+        if mapped:
+            s0, s1, sid = next(found)
+            if sid != ids[a]:
+                raise ShardError(f"{where}: map table rows of scenario {sid!r} where its samples have {ids[a]!r}")
+        base[a:b], limit[a:b] = s0, s1
+        scenes.append((a, b, s0, s1))
+    if local.size and ((local < -1).any() or (local >= (limit - base)[:, None]).any()):
+        raise ShardError(f"{where}: a sample's map_segment names no row of its scenario's map table")
+    return scenes, base
+
+
 def expand_group(samples: dict[str, np.ndarray], segments: dict[str, Any], where: str,
                  map_segments: int | None = None) -> dict[str, np.ndarray]:
     """The per-sample map columns of one row group of a table-layout shard: its samples (scenario_id,
     map_segment, origin_*) and the segments of the same scenes (their map table's row group; its scenario_id
-    may be an Arrow array). A scene's rows start at its segment 0 and come in the order of its samples; a
-    scene without a map has none (and its samples only -1). `map_segments`: only each sample's nearest that many."""
-    starts = np.flatnonzero(segments["segment"] == 0)
-    ids, local = samples["scenario_id"], samples["map_segment"]
-    n = len(segments["segment"])
-    runs = list(_runs(ids))
-    with_map = [(a, b) for a, b in runs if b > a and local[a, 0] >= 0]
-    if len(with_map) != len(starts):
-        raise ShardError(f"{where}: {len(starts)} scenes in the map table, {len(with_map)} with map rows in its "
-                         "samples")
-    base = np.zeros(len(ids), np.int64)
-    if with_map:
-        seg_ids = segments["scenario_id"]
-        first_ids = (seg_ids.take(pa.array(starts)).to_pylist() if isinstance(seg_ids, (pa.Array, pa.ChunkedArray))
-                     else seg_ids[starts].tolist())
-        for (a, b), start, sid in zip(with_map, starts.tolist(), first_ids, strict=True):
-            if sid != ids[a]:
-                raise ShardError(f"{where}: map table rows of scenario {sid!r} where its samples have {ids[a]!r}")
-            base[a:b] = start
-    ends = np.r_[starts[1:], n] if len(starts) else starts
+    may be an Arrow array), matched by `scene_rows`. `map_segments`: only each sample's nearest that many."""
+    _, base = scene_rows(samples, segments, where)
+    local = samples["map_segment"]
     rows = np.where(local >= 0, local + base[:, None], -1)[:, :map_segments]
-    if with_map:
-        limit = np.zeros(len(ids), np.int64)
-        for (a, b), end in zip(with_map, ends.tolist(), strict=True):
-            limit[a:b] = end
-        if (rows >= limit[:, None]).any():
-            raise ShardError(f"{where}: a sample's map_segment points past its scenario's map table rows")
     return expand_map(rows, samples["origin_x"], samples["origin_y"], samples["origin_heading"], segments)
 
 
@@ -285,9 +314,11 @@ def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int, colum
     need_map = maps_path is not None and any(n in PER_SAMPLE_MAP for n in wanted)
     stored = [n for n in wanted if n not in PER_SAMPLE_MAP]
     extra = ["scenario_id", "map_segment", *_FRAME] if need_map else []
-    samples = _Groups(path, TABLE_SCHEMA_VERSION)
-    maps = _Groups(maps_path, TABLE_SCHEMA_VERSION) if need_map and maps_path is not None else None
+    samples = _Groups(path, TABLE_SCHEMA_VERSION, "samples")
+    maps = None
     try:
+        if need_map and maps_path is not None:
+            maps = _Groups(maps_path, TABLE_SCHEMA_VERSION, "maps")
         samples.select(stored + extra)
         if maps is not None:
             maps.select(_SEGMENT_READ)
@@ -323,33 +354,43 @@ def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def iter_scenes_stored(folder: str | os.PathLike[str], index: int, *,
-                       verify: str = "crc") -> Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray]]]:
-    """Per scene of shard `index` of a folder of map layout "table", in order: its samples as stored (every
-    column, `map_segment` instead of the map arrays) and its rows of the map table (what `ShardWriter.write`
-    takes). For tools that rewrite such a folder (kemp-shards split and filter)."""
+def iter_groups_stored(folder: str | os.PathLike[str], index: int, *, verify: str = "crc",
+                       ) -> Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray], Scenes]]:
+    """Per row group of shard `index` of a folder of map layout "table", in order: its samples as stored (every
+    column, `map_segment` instead of the map arrays), the map table's row group of the same scenes, and the
+    scenes (`scene_rows`: first sample, end, first map row, end). For tools that rewrite such a folder
+    (kemp-shards split and filter)."""
     manifest = read_manifest(folder)
     if map_layout(manifest) != "table":
         raise ShardError(f"{folder}: map layout {map_layout(manifest)!r}, not 'table'")
     entry = manifest["shards"][index]
     path = _checked(folder, entry["file"], entry["bytes"], entry["crc32c"], verify)
     maps_path = _checked(folder, entry["maps_file"], entry["maps_bytes"], entry["maps_crc32c"], verify)
-    samples, maps = _Groups(path, TABLE_SCHEMA_VERSION), _Groups(maps_path, TABLE_SCHEMA_VERSION)
+    samples = _Groups(path, TABLE_SCHEMA_VERSION, "samples")
+    maps = None
     try:
+        maps = _Groups(maps_path, TABLE_SCHEMA_VERSION, "maps")
         samples.select(samples.schema.names)
         maps.select(maps.schema.names)
         if len(maps) != len(samples):
             raise ShardError(f"{maps_path}: {len(maps)} row groups, its samples file {path} has {len(samples)}")
         for g in range(len(samples)):
             part, seg = samples.read(g), maps.read(g)
-            ids, seg_ids = part["scenario_id"], seg["scenario_id"]
-            for a, b in _runs(ids):
-                sid = ids[a]
-                rows = np.flatnonzero(seg_ids == sid)
-                yield ({k: v[a:b] for k, v in part.items()}, {k: v[rows] for k, v in seg.items()})
+            scenes, _ = scene_rows(part, seg, f"{maps_path} (row group {g})")
+            yield part, seg, scenes
     finally:
         samples.close()
-        maps.close()
+        if maps is not None:
+            maps.close()
+
+
+def iter_scenes_stored(folder: str | os.PathLike[str], index: int, *,
+                       verify: str = "crc") -> Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """Per scene of shard `index` of a folder of map layout "table", in order: its samples as stored and its
+    rows of the map table (what `ShardWriter.write` takes)."""
+    for part, seg, scenes in iter_groups_stored(folder, index, verify=verify):
+        for a, b, s0, s1 in scenes:
+            yield {k: v[a:b] for k, v in part.items()}, {k: v[s0:s1] for k, v in seg.items()}
 
 
 def _runs(ids: np.ndarray) -> Iterator[tuple[int, int]]:
@@ -444,7 +485,10 @@ def read_all(folder: str | os.PathLike[str], columns: Sequence[str] | None = Non
         for k, v in batch.items():
             parts.setdefault(k, []).append(v)
     if not parts:  # no samples at all: empty arrays of the documented dtypes and shapes
-        spec = read_manifest(folder)["columns"]
+        manifest = read_manifest(folder)
+        spec = dict(manifest["columns"])
+        if map_layout(manifest) == "table":
+            spec["map_segment"] = {"dtype": "int32", "shape": [manifest["config"]["max_polylines"]]}
         return {k: np.zeros((0, *spec[k]["shape"]), object if spec[k]["dtype"].startswith("<U") else spec[k]["dtype"])
-                for k in (columns or spec)}
+                for k in (columns or manifest["columns"]) if k in spec}
     return {k: np.concatenate(v) for k, v in parts.items()}

@@ -203,6 +203,7 @@ class ShardWriter:
         self.schema = arrow_schema(config, map_layout)
         self.rows = 0
         self.maps_rows = 0  # rows of the map table (segments), map layout "table"
+        self._last_scene: str | None = None  # the scenario id of the scene written last (map layout "table")
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self._row_group_size = row_group_size
         self._names = self.schema.names
@@ -238,6 +239,10 @@ class ShardWriter:
                 raise ValueError("map layout 'table': write() needs the scene's segments")
             if n == 0:
                 return  # no sample uses them
+            sid = str(batch["scenario_id"][0])
+            if self._pending_rows and sid == self._last_scene:
+                self._flush()  # no row group holds two scenes of one id side by side: readers tell scenes apart so
+            self._last_scene = sid
             self.maps_rows += len(segments["segment"])
             for name in self._maps_parts:
                 self._maps_parts[name].append(segments[name])

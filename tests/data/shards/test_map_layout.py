@@ -280,3 +280,123 @@ def test_argoverse_2_real_scenario_in_both_layouts(tmp_path: Path) -> None:
     assert len(want["track_id"]) > 1 and want["map_valid"].any()
     assert_same(read_all(tmp_path / "table"), want)
     assert F.verify(tmp_path / "table") == []
+
+
+@pytest.fixture(scope="module")
+def many_groups(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Shards of several row groups: 12 synthetic scenarios (every agent a target), two of them sharing an id and
+    written one after the other, in both layouts and formats."""
+    from kemp_data.womd.synthetic import write_synthetic_file
+
+    root = tmp_path_factory.mktemp("many-groups")
+    src = root / "many.tfrecord"
+    write_synthetic_file(src, [7, 7, *range(20, 30)], num_tracks=30, num_map_points=2_000, num_to_predict=4)
+    out = {}
+    for fmt in FORMATS:
+        for layout in ("samples", "table"):
+            out[f"{layout}-{fmt}"] = root / f"{layout}-{fmt}"
+            convert_womd([src], out[f"{layout}-{fmt}"], ALL, ConversionOptions(fmt=fmt, map_layout=layout))
+    return out
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_several_row_groups_and_a_repeated_id(many_groups: dict[str, Path], fmt: str) -> None:
+    flat, table = many_groups[f"samples-{fmt}"], many_groups[f"table-{fmt}"]
+    shard = read_manifest(table)["shards"][0]
+    if fmt == "parquet":
+        import pyarrow.parquet as pq
+
+        groups = [pq.ParquetFile(table / f).num_row_groups for f in (shard["file"], shard["maps_file"])]
+    else:
+        import pyarrow.ipc as ipc
+
+        groups = [ipc.open_file(table / f).num_record_batches for f in (shard["file"], shard["maps_file"])]
+    assert groups[0] == groups[1] >= 2
+    want = read_all(flat)
+    ids = [st.scenario_id for st in iter_scenario_tracks(flat)]
+    repeated = ids[0]
+    assert ids[:2] == [repeated, repeated] and ids.count(repeated) == 2  # the first two scenes share their id
+    assert_same(read_all(table), want)
+    for size in (1, 50, 129, 1000):
+        for cut in (None, 0, 3):
+            for g, r in zip(iter_batches(table, size, map_segments=cut), iter_batches(flat, size, map_segments=cut),
+                            strict=True):
+                assert_same(g, r)
+    # the scenes as stored: each scene's own rows, numbered from 0, the two scenes of id 7 apart
+    scenes = [(samples["scenario_id"][0], len(segments["segment"])) for samples, segments in
+              iter_scenes_stored(table, 0)]
+    assert [sid for sid, _ in scenes].count(repeated) == 2 and len(scenes) == 12
+    for samples, segments in iter_scenes_stored(table, 0):
+        assert (segments["segment"] == np.arange(len(segments["segment"]))).all()
+        assert (segments["scenario_id"] == samples["scenario_id"][0]).all()
+
+
+def _rewrite_arrow(path: Path, column: str, edit) -> None:
+    """Rewrite an Arrow IPC file with one column changed by `edit(numpy array)` (schema and metadata kept)."""
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    with pa.memory_map(str(path)) as source:
+        reader = ipc.open_file(source)
+        batches = [reader.get_batch(i) for i in range(reader.num_record_batches)]
+        schema = reader.schema
+    out = []
+    for b in batches:
+        col = b.column(column)
+        flat = col.flatten().to_numpy().copy()
+        edit(flat)
+        arrays = [pa.FixedSizeListArray.from_arrays(pa.array(flat, col.type.value_type), type=col.type)
+                  if name == column else b.column(name) for name in schema.names]
+        out.append(pa.RecordBatch.from_arrays(arrays, schema=schema))
+    with ipc.new_file(str(path), schema) as writer:
+        for b in out:
+            writer.write_batch(b)
+
+
+@pytest.mark.parametrize("verify", ["size", "none"])
+def test_a_map_segment_out_of_its_scene_is_an_error_not_a_crash(many_groups: dict[str, Path], tmp_path: Path,
+                                                                  verify: str) -> None:
+    """Arrow IPC has no page checksums: with the CRC check off, a damaged map_segment must still be refused in one
+    line, never read out of bounds (also where a scene has no map rows at all)."""
+    for value in (10**6, -5):
+        folder = tmp_path / f"bad{value}"
+        shutil.copytree(many_groups["table-arrow"], folder)
+        shard = read_manifest(folder)["shards"][0]
+
+        def edit(a: np.ndarray, value: int = value) -> None:
+            a[3] = value
+
+        _rewrite_arrow(folder / shard["file"], "map_segment", edit)
+        size = (folder / shard["file"]).stat().st_size
+        m = json.loads((folder / "manifest.json").read_text())
+        m["shards"][0]["bytes"] = size
+        (folder / "manifest.json").write_text(json.dumps(m))
+        with pytest.raises(ShardError, match="map_segment names no row of its scenario's map table"):
+            list(iter_batches(folder, 64, verify=verify))
+
+
+def test_a_file_in_the_wrong_place_is_named(folders: dict[str, Path], tmp_path: Path) -> None:
+    for fmt in FORMATS:
+        folder = tmp_path / f"swap-{fmt}"
+        shutil.copytree(folders[f"table-{fmt}"], folder)
+        shard = read_manifest(folder)["shards"][0]
+        samples, maps = folder / shard["file"], folder / shard["maps_file"]
+        data_s, data_m = samples.read_bytes(), maps.read_bytes()
+        maps.write_bytes(data_s)
+        with pytest.raises(ShardError, match=f"{maps}: not a map table of map layout 'table'"):
+            list(iter_batches(folder, 64, verify="none"))
+        maps.write_bytes(data_m)
+        samples.write_bytes(data_m)
+        with pytest.raises(ShardError, match=f"{samples}: not a samples file of map layout 'table'"):
+            list(iter_batches(folder, 64, verify="none"))
+
+
+def test_a_folder_without_samples(womd_fixture_files: list[Path], tmp_path: Path) -> None:
+    """The second fixture file has no cyclist to predict: a table folder of 0 samples reads as empty arrays."""
+    config = VectorizeConfig.for_dataset("womd", target_types=(3,))
+    convert_womd([womd_fixture_files[1]], tmp_path / "t", config, ConversionOptions(map_layout="table"))
+    assert read_manifest(tmp_path / "t")["totals"]["samples"] == 0
+    got = read_all(tmp_path / "t", ["map_segment", "map_xy", "track_id"])
+    assert got["map_segment"].shape == (0, config.max_polylines) and got["map_segment"].dtype == np.int32
+    assert got["map_xy"].shape == (0, config.max_polylines, config.points_per_polyline, 2)
+    assert F.verify(tmp_path / "t") == []
