@@ -226,19 +226,22 @@ def test_refusals(folders: dict[str, Path], tmp_path: Path, womd_fixture_files: 
         list(iter_batches(folder, 10, verify="none"))
 
 
-def test_torch_loader_batches_are_the_same(folders: dict[str, Path]) -> None:
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_torch_loader_batches_are_the_same(folders: dict[str, Path], fmt: str) -> None:
     pytest.importorskip("torch")
     from kemp_model.data import ShardDataset
 
-    for shuffle in (False, True):
-        for flat_batch, table_batch in zip(
-                ShardDataset([folders["samples-arrow"]], 16, shuffle=shuffle, seed=4, max_map_segments=64),
-                ShardDataset([folders["table-arrow"]], 16, shuffle=shuffle, seed=4, max_map_segments=64),
-                strict=True):
-            assert list(flat_batch) == list(table_batch)
-            for k, v in flat_batch.items():
-                assert (v == table_batch[k]).all() if not hasattr(v, "dtype") or v.dtype == object else \
-                    v.numpy().tobytes() == table_batch[k].numpy().tobytes(), k
+    for shuffle, segments in ((False, None), (True, 64)):
+        flat = ShardDataset([folders[f"samples-{fmt}"]], 16, shuffle=shuffle, seed=4, max_map_segments=segments)
+        table = ShardDataset([folders[f"table-{fmt}"]], 16, shuffle=shuffle, seed=4, max_map_segments=segments)
+        for epoch in (0, 1):  # the second epoch reads with the CRC already checked (verify="size")
+            flat.set_epoch(epoch)
+            table.set_epoch(epoch)
+            for flat_batch, table_batch in zip(flat, table, strict=True):
+                assert list(flat_batch) == list(table_batch)
+                for k, v in flat_batch.items():
+                    assert (v == table_batch[k]).all() if not hasattr(v, "dtype") or v.dtype == object else \
+                        v.numpy().tobytes() == table_batch[k].numpy().tobytes(), k
 
 
 def test_columns_documented_for_both_layouts() -> None:
