@@ -244,7 +244,8 @@ class _Groups:
         except (OSError, pa.ArrowException) as exc:
             raise self._error(exc) from exc
         raw = {n: table.column(n) for n in arrow}
-        return {**_arrow_to_numpy(table.drop_columns(list(arrow)) if arrow else table), **raw}
+        rest = table.select([n for n in table.schema.names if n not in raw]) if raw else table  # (pyarrow 15)
+        return {**_arrow_to_numpy(rest), **raw}
 
     def close(self) -> None:
         if self._source is not None:
