@@ -10,8 +10,9 @@ Data: kemp's realistic synthetic WOMD scenarios (80 tracks x 91 steps, ~20,000 m
 4 or 8 tracks_to_predict each, or `all` (every agent valid at the current step: `--targets all`, ~60-70 per
 scenario). Conversion: one fresh process per (targets, format, layout), interleaved in rounds (--repeat rounds);
 each process warms up on a small file (kernels loaded) and times 3 conversions of the file, one worker; the best
-of all is kept. CPU seconds of the converting process. Reading: fresh processes too, after a warm-up read, best
-of 3: `iter_batches(folder, 256)` (every column; the table layout expands each sample's map), and
+of all is kept. CPU seconds of the converting process. Reading: fresh processes too, interleaved in --repeat
+rounds, each timing 3 reads after a warm-up read, best of all: `iter_batches(folder, 256)` (every column; the
+table layout expands each sample's map), and
 `kemp_model.data.ShardDataset` with kemp-train's columns (batch 32, shuffled, 64 map segments), whose rows
 per CPU-second are what one loader core feeds a GPU.
 
@@ -207,9 +208,14 @@ def main() -> None:
                 r = _run(_CONVERT, str(warm), str(tmp / key.replace("/", "-")), fmt, layout, target_sel, str(files[t]))
                 if key not in conv or r["cpu"] < conv[key]["cpu"]:
                     conv[key] = r
-        for t, fmt, layout in keys:
-            key = f"{t}/{fmt}/{layout}"
-            reads[key] = _run(_READ, str(tmp / key.replace("/", "-")))
+        for _ in range(args.repeat if keys else 0):  # interleaved rounds too: the best of each
+            for t, fmt, layout in keys:
+                key = f"{t}/{fmt}/{layout}"
+                r = _run(_READ, str(tmp / key.replace("/", "-")))
+                best = reads.setdefault(key, r)
+                for part in r:
+                    if r[part]["cpu"] < best[part]["cpu"]:
+                        best[part] = r[part]
 
     _print_writers(writers, args.targets[0])
     if args.json:
