@@ -320,7 +320,7 @@ def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int, colum
     try:
         if need_map and maps_path is not None:
             maps = _Groups(maps_path, TABLE_SCHEMA_VERSION, "maps")
-        samples.select(stored + extra)
+        samples.select(stored + extra or ["track_id"])  # (no column wanted: batches of no column, counted)
         if maps is not None:
             maps.select(_SEGMENT_READ)
             if len(maps) != len(samples):
@@ -336,7 +336,7 @@ def _iter_table_shard(path: Path, maps_path: Path | None, batch_size: int, colum
                 part["map_segment"] = part["map_segment"][:, :map_segments]
             out = {n: part[n] for n in wanted if n in part}
             pending.append(out)
-            rows += len(next(iter(out.values()))) if out else 0
+            rows += len(next(iter(part.values())))
             while rows >= batch_size:
                 joined = _concat(pending)
                 yield {k: v[:batch_size] for k, v in joined.items()}

@@ -77,7 +77,8 @@ def test_table_layout_reads_as_the_per_sample_layout(folders: dict[str, Path], f
     want = read_all(flat)
     assert len(want["track_id"]) > 50 and want["map_valid"].any()
     assert_same(read_all(table), want)
-    for columns in (["map_xy", "track_id"], ["track_id"], list(PER_SAMPLE_MAP), ["map_dir", "origin_x", "nope"]):
+    for columns in (["map_xy", "track_id"], ["track_id"], list(PER_SAMPLE_MAP), ["map_dir", "origin_x", "nope"],
+                    ["nope"]):
         for size in (1, 7, 1000):
             got = list(iter_batches(table, size, columns))
             ref = list(iter_batches(flat, size, columns))
