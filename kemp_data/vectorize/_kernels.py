@@ -290,6 +290,19 @@ def nearest_segments(point_offsets, points, feature, first, length, geometry, qx
 
 
 @njit
+def _pad_segment(out_xy, out_dir, out_valid, out_type, out_id, k, r):
+    """Row r of sample k of the per-sample map columns as padding: 0 points and directions, False, type 0, id -1."""
+    for q in range(out_valid.shape[2]):
+        out_xy[k, r, q, 0] = 0.0
+        out_xy[k, r, q, 1] = 0.0
+        out_dir[k, r, q, 0] = 0.0
+        out_dir[k, r, q, 1] = 0.0
+        out_valid[k, r, q] = False
+    out_type[k, r] = 0
+    out_id[k, r] = -1
+
+
+@njit
 def gather_segments(point_offsets, points, feature, first, length, prev, chosen, cnt, ox, oy, cos_h, sin_h,
                     feature_type, feature_id, out_xy, out_dir, out_valid, out_type, out_id):
     """Write the chosen segments in each target's frame: out_xy, out_dir (K, M, P, 2) float32, out_valid (K, M, P)
@@ -300,14 +313,7 @@ def gather_segments(point_offsets, points, feature, first, length, prev, chosen,
         c, s, x0, y0 = cos_h[k], sin_h[k], ox[k], oy[k]
         for r in range(m_cap):
             if r >= cnt:
-                for q in range(p_cap):
-                    out_xy[k, r, q, 0] = 0.0
-                    out_xy[k, r, q, 1] = 0.0
-                    out_dir[k, r, q, 0] = 0.0
-                    out_dir[k, r, q, 1] = 0.0
-                    out_valid[k, r, q] = False
-                out_type[k, r] = 0
-                out_id[k, r] = -1
+                _pad_segment(out_xy, out_dir, out_valid, out_type, out_id, k, r)
                 continue
             g = chosen[k, r]
             f = feature[g]
@@ -420,14 +426,7 @@ def expand_segments(seg_xy, seg_valid, seg_prev, seg_has_prev, seg_type, seg_id,
         for r in range(m_cap):
             g = index[k, r]
             if g < 0:
-                for q in range(p_cap):
-                    out_xy[k, r, q, 0] = 0.0
-                    out_xy[k, r, q, 1] = 0.0
-                    out_dir[k, r, q, 0] = 0.0
-                    out_dir[k, r, q, 1] = 0.0
-                    out_valid[k, r, q] = False
-                out_type[k, r] = 0
-                out_id[k, r] = -1
+                _pad_segment(out_xy, out_dir, out_valid, out_type, out_id, k, r)
                 continue
             if seg_len[g] < 0:
                 _row_directions(seg_xy, seg_valid, seg_prev, seg_has_prev, g, p_cap, seg_dir, seg_len)
