@@ -107,13 +107,15 @@ def _arrow_plan(schema: pa.Schema) -> _Plan:
     return _PLANS[id(schema)][1]
 
 
-def to_arrow(batch: dict[str, np.ndarray], schema: pa.Schema) -> pa.RecordBatch:
+def to_arrow(batch: dict[str, np.ndarray | pa.Array], schema: pa.Schema) -> pa.RecordBatch:
     """Column arrays (leading sample axis) → a RecordBatch of `schema` (nested fixed-size lists over the flat
-    values; numeric arrays are wrapped without a copy)."""
+    values; numeric arrays are wrapped without a copy). A column already in Arrow is taken as it is."""
     arrays = []
     for name, kind, value_type, lists in _arrow_plan(schema):
         a = batch[name]
-        if kind == _FIXED_LIST:
+        if isinstance(a, pa.Array):
+            arrays.append(a)
+        elif kind == _FIXED_LIST:
             arr = pa.array(a.reshape(-1), type=value_type)  # a view when C-contiguous, else a contiguous copy
             for t in lists:
                 arr = pa.FixedSizeListArray.from_arrays(arr, type=t)
@@ -135,6 +137,19 @@ def _float_encodings(schema: pa.Schema) -> dict[str, str]:
         if pa.types.is_floating(t):
             out[field.name + ".list.element" * len(shape)] = "BYTE_STREAM_SPLIT"
     return out
+
+
+def repeated_strings(parts: list[np.ndarray]) -> pa.Array:
+    """A string column from parts that each repeat one value (the scenario id on each of a scene's map-table rows),
+    as an Arrow take of the distinct values: `pa.array` of a numpy unicode array converts every element, ~90 us
+    per scene's ~700 rows against ~5 us (bench/bench_map_layout.py's stage table, "samples writer"). A part that
+    holds different values is converted element by element, as before."""
+    if any(len(p) and not (p == p[0]).all() for p in parts):
+        return pa.array(np.concatenate(parts), pa.string())
+    kept = [p for p in parts if len(p)]
+    values = pa.array([str(p[0]) for p in kept], pa.string())
+    index = np.repeat(np.arange(len(kept), dtype=np.int32), [len(p) for p in kept])
+    return values.take(pa.array(index))
 
 
 class _TableFile:
@@ -272,7 +287,9 @@ class ShardWriter:
             return
         self._file.write(batch, rows)
         parts, self._maps_parts = self._maps_parts, {name: [] for name in self._maps_parts}
-        seg = {name: p[0] if len(p) == 1 else np.concatenate(p) for name, p in parts.items()}
+        seg: dict[str, np.ndarray | pa.Array] = {
+            name: repeated_strings(p) if name == "scenario_id" else p[0] if len(p) == 1 else np.concatenate(p)
+            for name, p in parts.items()}
         table = to_arrow(seg, self.maps_schema)
         self._maps.write(table, max(table.num_rows, 1))
 

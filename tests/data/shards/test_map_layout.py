@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.dataset as ds
 import pytest
 
@@ -20,6 +21,7 @@ from kemp_data.shards.manifest import ShardError, read_manifest
 from kemp_data.shards.reader import file_rows, iter_batches, iter_scenes_stored, read_all
 from kemp_data.shards.schema import TABLE_SCHEMA_VERSION
 from kemp_data.shards.tracks import iter_scenario_tracks
+from kemp_data.shards.writer import repeated_strings
 from kemp_data.vectorize.columns import COLUMNS, PER_SAMPLE_MAP, SEGMENT_COLUMNS
 from kemp_data.vectorize.config import VectorizeConfig
 
@@ -404,3 +406,15 @@ def test_a_folder_without_samples(womd_fixture_files: list[Path], tmp_path: Path
     assert got["map_segment"].shape == (0, config.max_polylines) and got["map_segment"].dtype == np.int32
     assert got["map_xy"].shape == (0, config.max_polylines, config.points_per_polyline, 2)
     assert F.verify(tmp_path / "t") == []
+
+
+def test_the_map_tables_scenario_ids_are_built_as_runs() -> None:
+    """The writer builds the map table's scenario_id column from each scene's one id (an Arrow take), and gives
+    exactly what converting every element gives, also for empty scenes and for a part of mixed ids."""
+    cases = [[np.full(3, "0af3"), np.full(0, "x"), np.full(2, "b")], [], [np.full(0, "x")],
+             [np.full(2, "same"), np.array(["mixed", "ids"]), np.full(1, "é")]]
+    for parts in cases:
+        got = repeated_strings(parts)
+        want = pa.array(np.concatenate(parts) if parts else np.zeros(0, str), pa.string())
+        assert got.type == pa.string() and got.null_count == 0
+        assert got.to_pylist() == want.to_pylist()
