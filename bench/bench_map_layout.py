@@ -3,7 +3,7 @@
 each extra target, bytes, and what reading costs (iter_batches, every column; the torch loader, kemp-train's).
 
     python bench/bench_map_layout.py [--scenarios 64] [--targets 4 8 all] [--repeat 3] [--workdir DIR] [--json FILE]
-                                     [--writers-only]
+                                     [--writers-only | --rev REV]
 
 Data: kemp's realistic synthetic WOMD scenarios (80 tracks x 91 steps, ~20,000 map points in ~210 features, ~1,160
 20-point segments; the generator of bench_womd_convert.py), one file of --scenarios scenarios per target setting:
@@ -18,8 +18,11 @@ per CPU-second are what one loader core feeds a GPU.
 
 First, with the first target setting, Parquet, map layout table: where the writer's time goes (each table's
 `ParquetWriter.write_table` CPU time per scenario, best of 3 conversions), each map-table column written alone,
-and kemp's Parquet writer settings against others on each of the three tables, interleaved (`--writers-only`:
-just that).
+and kemp's Parquet writer settings against others on each of the three tables, interleaved; and, for each format
+and map layout, where a conversion's CPU time goes stage by stage (decode, Scene, vectorize, the samples writer, the
+tracks table, the outputs' CRCs, the rest), with the format's default codec and with none (`--writers-only`: just
+those). `--rev REV`: only the conversions, of this checkout and of the git revision REV (a temporary worktree),
+interleaved, each tree's own code: the same file, the same settings, side by side.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from _revs import revision_trees, tree_env
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATS = ("parquet", "arrow")
@@ -154,11 +159,66 @@ for _ in range(3):  # interleaved rounds, best of all
 print(json.dumps({"write_table_ms": per, "map_columns": columns, "settings": by_setting}))
 """
 
+# Where a conversion's CPU time goes, stage by stage, as the pipeline runs (kemp's own functions wrapped with a
+# timer), for one format and map layout: with the format's default codec and with none, interleaved, best of 5.
+_STAGES = r"""
+import collections, json, sys, time
+import kemp_data.conversion.worker as worker
+import kemp_data.womd.adapter as adapter
+import kemp_data.shards.writer as writer
+import kemp_data.shards.tracks as tracks
+from kemp_data.conversion import ConversionOptions, convert_womd
+from kemp_data.vectorize.config import VectorizeConfig
+warm, out, fmt, layout, src = sys.argv[1:6]
+acc = collections.Counter()
+clock = time.process_time
+def wrap(owner, name, stage):
+    fn = getattr(owner, name)
+    def timed(*a, **k):
+        c = clock()
+        try:
+            return fn(*a, **k)
+        finally:
+            acc[stage] += clock() - c
+    setattr(owner, name, timed)
+wrap(adapter, "decode_scenario_arrays", "decode")
+wrap(adapter, "scene_from_arrays", "Scene")
+wrap(worker, "vectorize_scene_table", "vectorize")
+wrap(worker, "vectorize_scene", "vectorize")
+wrap(writer.ShardWriter, "write", "samples writer")
+wrap(writer.ShardWriter, "close", "samples writer")
+wrap(tracks.TracksWriter, "write_scene", "tracks table")
+wrap(tracks.TracksWriter, "close", "tracks table")
+wrap(worker, "finish_shard", "outputs' CRCs, manifest")
+config = VectorizeConfig.for_dataset("womd")
+codecs = {"default": None, "none": "none"}
+convert_womd([warm], out + "-warm", config, ConversionOptions(fmt=fmt, map_layout=layout, overwrite=True))
+best = {}
+for _ in range(5):
+    for label, codec in codecs.items():
+        acc.clear()
+        c = clock()
+        n = convert_womd([src], out, config, ConversionOptions(fmt=fmt, map_layout=layout, overwrite=True,
+                                                                 compression=codec)).scenarios
+        total = clock() - c
+        if label not in best or total < best[label]["total"]:
+            stages = {k: 1e3 * v / n for k, v in acc.items()}
+            stages["framing, CRC of the input, the rest"] = 1e3 * total / n - sum(stages.values())
+            best[label] = {"total": total, "ms": {**stages, "total": 1e3 * total / n}}
+print(json.dumps({k: v["ms"] for k, v in best.items()}))
+"""
 
-def _run(script: str, *args: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", script, *args], cwd=ROOT, env=env, capture_output=True, text=True,
-                          check=False)
+
+# First in every child's code: kemp must come from the tree the child runs (its folder first on sys.path, before
+# the editable install's finder).
+_CHECK_TREE = ("import os, kemp_data; "
+               "assert kemp_data.__file__.startswith(os.environ['KEMP_BENCH_TREE']), kemp_data.__file__\n")
+
+
+def _run(script: str, *args: str, tree: Path = ROOT) -> dict:
+    env = {**tree_env(tree), "KEMP_BENCH_TREE": str(tree)}
+    proc = subprocess.run([sys.executable, "-c", _CHECK_TREE + script, *args], cwd=tree, env=env,
+                          capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SystemExit(f"benchmark run failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -189,7 +249,11 @@ def main() -> None:
     ap.add_argument("--workdir", type=Path, help="keep the generated input here (default: a temporary folder)")
     ap.add_argument("--json", type=Path, help="also write the results as JSON")
     ap.add_argument("--writers-only", action="store_true", help="only the Parquet writer's breakdown")
+    ap.add_argument("--rev", help="only the conversions, of this checkout and of this git revision, interleaved")
     args = ap.parse_args()
+    if args.rev:
+        _compare(args)
+        return
 
     conv: dict[str, dict] = {}
     reads: dict[str, dict] = {}
@@ -199,6 +263,9 @@ def main() -> None:
         workdir.mkdir(parents=True, exist_ok=True)
         files, warm = _inputs(workdir, args.scenarios, args.targets)
         writers = _run(_WRITERS, str(warm), str(tmp / "writers"), str(files[args.targets[0]]))
+        stages = {f"{fmt}/{layout}": _run(_STAGES, str(warm), str(tmp / f"stages-{fmt}-{layout}"), fmt, layout,
+                                          str(files[args.targets[0]]))
+                  for fmt in FORMATS for layout in LAYOUTS}
         keys = [] if args.writers_only else [(t, fmt, layout) for t in args.targets for fmt in FORMATS
                                              for layout in LAYOUTS]
         for _ in range(args.repeat if keys else 0):
@@ -218,8 +285,10 @@ def main() -> None:
                         best[part] = r[part]
 
     _print_writers(writers, args.targets[0])
+    _print_stages(stages, args.targets[0])
     if args.json:
-        args.json.write_text(json.dumps({"convert": conv, "read": reads, "writers": writers}, indent=2))
+        args.json.write_text(json.dumps({"convert": conv, "read": reads, "writers": writers, "stages": stages},
+                                        indent=2))
     if args.writers_only:
         return
     print()
@@ -278,6 +347,53 @@ def _print_writers(w: dict, targets: str) -> None:
     for label, r in w["settings"].items():
         cells = " | ".join(f"{r[sub]['ms']:.3f} ({r[sub]['kB']:.1f})" for sub in ("samples", "maps", "tracks"))
         print(f"| {label} | {cells} |")
+
+
+def _compare(args: argparse.Namespace) -> None:
+    """--rev: the conversion rows of this checkout and of args.rev, interleaved round by round."""
+    conv: dict[tuple[str, str], dict] = {}
+    with revision_trees(args.rev, "kemp-map-layout-rev-") as (tmp, trees):
+        workdir = args.workdir or tmp / "input"
+        workdir.mkdir(parents=True, exist_ok=True)
+        files, warm = _inputs(workdir, args.scenarios, args.targets)
+        for _ in range(args.repeat):
+            for t in args.targets:
+                for fmt in FORMATS:
+                    for layout in LAYOUTS:
+                        for name, tree in trees.items():
+                            key = (name, f"{t}/{fmt}/{layout}")
+                            out = tmp / "out" / f"{name.replace(' ', '-')}-{t}-{fmt}-{layout}"
+                            r = _run(_CONVERT, str(warm), str(out), fmt, layout,
+                                     "all" if t == "all" else "tracks_to_predict", str(files[t]), tree=tree)
+                            if key not in conv or r["cpu"] < conv[key]["cpu"]:
+                                conv[key] = r
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
+          f"{platform.python_version()}; {args.scenarios} realistic synthetic scenarios per row, 1 worker, best of "
+          f"{args.repeat} processes x 3 conversions, the trees interleaved")
+    print()
+    print("| targets | format | map layout | tree | CPU ms / scenario | scenarios / CPU-s | kB / scenario |")
+    print("|---|---|---|---|---:|---:|---:|")
+    for (name, key), r in sorted(conv.items(), key=lambda kv: (kv[0][1], kv[0][0] != "this checkout")):
+        t, fmt, layout = key.split("/")
+        n = r["scenarios"]
+        kb = (r["samples_bytes"] + r["maps_bytes"] + r["tracks_bytes"]) / n / 1e3
+        print(f"| {t} | {fmt} | {layout} | {name} | {1e3 * r['cpu'] / n:.2f} | {n / r['cpu']:.0f} | {kb:.1f} |")
+    if args.json:
+        args.json.write_text(json.dumps({"compare": {f"{k[0]}: {k[1]}": v for k, v in conv.items()}}, indent=2))
+
+
+def _print_stages(stages: dict, targets: str) -> None:
+    names = list(next(iter(stages.values()))["default"])
+    print()
+    print(f"Where a conversion's CPU time goes ({targets} targets, ms per scenario, best of 5; the format's default "
+          "codec, and none):")
+    print()
+    print("| shards | map layout | codec | " + " | ".join(names) + " |")
+    print("|---|---|---|" + "---:|" * len(names))
+    for key, by_codec in stages.items():
+        fmt, layout = key.split("/")
+        for label, ms in by_codec.items():
+            print(f"| {fmt} | {layout} | {label} | " + " | ".join(f"{ms.get(n, 0):.3f}" for n in names) + " |")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ Generates a synthetic validation-sized set (reused from --workdir if already the
 TFRecord files of 294 scenarios (44,100 scenarios, like WOMD validation's 150 shards), 80 tracks x 91 steps
 each, 1..8 tracks_to_predict (about 190,000 objects in all), with small maps (--map-points) so that the
 set fits on disk; and for every size, the same predictions (6 modes per object) as a Parquet file and as a
-leaderboard .tar.gz. Sizes are prefixes of the file list.
+leaderboard .tar.gz. Sizes are prefixes of the file list. For each size it also times a plain read of the raw
+files (no parsing): the floor of any scorer of them, the disk's rate where they do not fit in the page cache.
 
 Then, for each size, each path runs in a fresh process (wall time, peak RSS), its input files read once
 just before so that every path starts with them in the page cache:
@@ -262,6 +263,20 @@ def warm(paths: list[str]) -> None:
                 pass
 
 
+def read_only(repeat: int, paths: list[str]) -> dict:
+    """The floor of any scorer of raw files: the fastest of ``repeat`` plain reads of them (16 MB chunks, one
+    process, no parsing; the first also warms the page cache, as `warm` does before the other paths). Where the
+    files fit in the page cache this is its rate; where they do not (the validation-size set on a small
+    machine) it is the disk's."""
+    best = float("inf")
+    size = sum(os.path.getsize(p) for p in paths)
+    for _ in range(max(1, repeat)):
+        t = time.perf_counter()
+        warm(paths)
+        best = min(best, time.perf_counter() - t)
+    return {"wall_s": best, "gb_per_s": size / best / 1e9, "bytes": size}
+
+
 def _check(rec: dict, what: str) -> dict:
     if "error" in rec or rec.get("returncode"):
         raise SystemExit(f"{what} failed: {rec.get('error') or rec['stderr']}")
@@ -300,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         ns = nf * PER_FILE
         parquet, units = write_predictions(args.workdir, ns)
         row = {"files": nf, "scenarios": ns, "objects": units, "trajectories": units * MODES}
+        row["read_only"] = read_only(args.repeat, files)
         keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_rss_mb", "load_before", "runs")
         rec = best_of(args.repeat, [sys.executable, "-c", LIBRARY_CHILD, str(parquet), *files],
                       [*files, str(parquet)], "kemp library")
@@ -386,6 +402,9 @@ def format_table(rows: list[dict]) -> str:
                      f"{'' if speedup is None else f'{speedup:.1f}x'} |")
 
     for row in rows:
+        r = row["read_only"]
+        lines.append(f"| {row['scenarios']:,} | {row['objects']:,} | read the raw files only "
+                     f"({r['bytes'] / 1e9:.1f} GB at {r['gb_per_s']:.2f} GB/s) | {r['wall_s']:.1f} | | | | |")
         add(row, "kemp library (Parquet)", row["kemp_library"], row.get("speedup_library"))
         add(row, "kemp-score CLI (Parquet)", row["kemp_cli"], row.get("speedup_cli"))
         add(row, "kemp-score CLI (submission .tar.gz)", row.get("kemp_cli_submission"),

@@ -70,3 +70,38 @@ def test_bench_map_layout(tmp_path: Path) -> None:
         assert r["scenarios"] == 2 and r["samples"] == 2 * int(key.split("/")[0])
         assert (r["maps_bytes"] > 0) == key.endswith("/table")
     assert all(r["iter_batches"]["samples"] == report["convert"][k]["samples"] for k, r in report["read"].items())
+    assert "| arrow | table | none |" in out
+    assert set(report["stages"]) == {f"{f}/{m}" for f in ("parquet", "arrow") for m in ("samples", "table")}
+    for by_codec in report["stages"].values():
+        assert set(by_codec) == {"default", "none"}
+        for ms in by_codec.values():
+            parts = {k: v for k, v in ms.items() if k != "total"}
+            assert {"decode", "Scene", "vectorize", "samples writer", "tracks table"} <= set(parts)
+            assert all(ms[k] > 0 for k in ("decode", "vectorize", "samples writer", "total"))
+            assert sum(parts.values()) == pytest.approx(ms["total"])
+
+
+@pytest.mark.slow  # a git worktree whose kernels compile once, and 8 child processes
+def test_bench_map_layout_against_a_revision(tmp_path: Path) -> None:
+    out = run_bench("bench_map_layout.py", "--workdir", str(tmp_path), "--scenarios", "2", "--targets", "2",
+                    "--repeat", "1", "--rev", "HEAD", "--json", str(tmp_path / "r.json"))
+    assert "| 2 | arrow | table | this checkout |" in out and "| 2 | parquet | samples | HEAD |" in out
+    rows = json.loads((tmp_path / "r.json").read_text())["compare"]
+    assert len(rows) == 8 and all(r["scenarios"] == 2 and r["samples"] == 4 for r in rows.values())
+
+
+def test_bench_womd_score_read_floor(tmp_path: Path) -> None:
+    """The plain read that bench_womd_score.py prints beside each size (the floor of any scorer of raw files)."""
+    sys.path.insert(0, str(REPO_ROOT / "bench"))
+    try:
+        import bench_womd_score
+    finally:
+        sys.path.remove(str(REPO_ROOT / "bench"))
+    files = []
+    for i, size in enumerate((3 << 20, 5 << 20)):
+        p = tmp_path / f"f{i}"
+        p.write_bytes(b"\x01" * size)
+        files.append(str(p))
+    r = bench_womd_score.read_only(2, files)
+    assert r["bytes"] == 8 << 20 and r["wall_s"] > 0
+    assert r["gb_per_s"] == pytest.approx(r["bytes"] / r["wall_s"] / 1e9)
