@@ -160,7 +160,8 @@ print(json.dumps({"write_table_ms": per, "map_columns": columns, "settings": by_
 """
 
 # Where a conversion's CPU time goes, stage by stage, as the pipeline runs (kemp's own functions wrapped with a
-# timer), for one format and map layout: with the format's default codec and with none, interleaved, best of 5.
+# timer), for one format and map layout: with the format's default codec and with none, interleaved, best of
+# --repeat + 2 rounds (5 by default).
 _STAGES = r"""
 import collections, json, sys, time
 import kemp_data.conversion.worker as worker
@@ -169,7 +170,7 @@ import kemp_data.shards.writer as writer
 import kemp_data.shards.tracks as tracks
 from kemp_data.conversion import ConversionOptions, convert_womd
 from kemp_data.vectorize.config import VectorizeConfig
-warm, out, fmt, layout, src = sys.argv[1:6]
+warm, out, fmt, layout, src, rounds = sys.argv[1:7]
 acc = collections.Counter()
 clock = time.process_time
 def wrap(owner, name, stage):
@@ -194,7 +195,7 @@ config = VectorizeConfig.for_dataset("womd")
 codecs = {"default": None, "none": "none"}
 convert_womd([warm], out + "-warm", config, ConversionOptions(fmt=fmt, map_layout=layout, overwrite=True))
 best = {}
-for _ in range(5):
+for _ in range(int(rounds)):
     for label, codec in codecs.items():
         acc.clear()
         c = clock()
@@ -264,7 +265,7 @@ def main() -> None:
         files, warm = _inputs(workdir, args.scenarios, args.targets)
         writers = _run(_WRITERS, str(warm), str(tmp / "writers"), str(files[args.targets[0]]))
         stages = {f"{fmt}/{layout}": _run(_STAGES, str(warm), str(tmp / f"stages-{fmt}-{layout}"), fmt, layout,
-                                          str(files[args.targets[0]]))
+                                          str(files[args.targets[0]]), str(args.repeat + 2))
                   for fmt in FORMATS for layout in LAYOUTS}
         keys = [] if args.writers_only else [(t, fmt, layout) for t in args.targets for fmt in FORMATS
                                              for layout in LAYOUTS]
@@ -285,7 +286,7 @@ def main() -> None:
                         best[part] = r[part]
 
     _print_writers(writers, args.targets[0])
-    _print_stages(stages, args.targets[0])
+    _print_stages(stages, args.targets[0], args.repeat + 2)
     if args.json:
         args.json.write_text(json.dumps({"convert": conv, "read": reads, "writers": writers, "stages": stages},
                                         indent=2))
@@ -382,11 +383,11 @@ def _compare(args: argparse.Namespace) -> None:
         args.json.write_text(json.dumps({"compare": {f"{k[0]}: {k[1]}": v for k, v in conv.items()}}, indent=2))
 
 
-def _print_stages(stages: dict, targets: str) -> None:
+def _print_stages(stages: dict, targets: str, rounds: int) -> None:
     names = list(next(iter(stages.values()))["default"])
     print()
-    print(f"Where a conversion's CPU time goes ({targets} targets, ms per scenario, best of 5; the format's default "
-          "codec, and none):")
+    print(f"Where a conversion's CPU time goes ({targets} targets, ms per scenario, best of {rounds}; the format's "
+          "default codec, and none):")
     print()
     print("| shards | map layout | codec | " + " | ".join(names) + " |")
     print("|---|---|---|" + "---:|" * len(names))
