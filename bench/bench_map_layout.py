@@ -42,7 +42,17 @@ ROOT = Path(__file__).resolve().parents[1]
 FORMATS = ("parquet", "arrow")
 LAYOUTS = ("samples", "table")
 
-_CONVERT = r"""
+# The conversion children set malloc as kemp-preprocess does (kemp_data.io.memory; a tree without it: as it was).
+_KEEP_FREED = """
+try:
+    from kemp_data.io.memory import keep_freed_memory
+except ImportError:
+    pass
+else:
+    keep_freed_memory()
+"""
+
+_CONVERT = _KEEP_FREED + r"""
 import json, os, sys, time
 from kemp_data.conversion import ConversionOptions, convert_womd
 from kemp_data.vectorize.config import VectorizeConfig
@@ -94,7 +104,7 @@ out["loader"] = {"cpu": best, "samples": n}
 print(json.dumps(out))
 """
 
-_WRITERS = r"""
+_WRITERS = _KEEP_FREED + r"""
 import collections, io, json, sys, time
 from pathlib import Path
 import pyarrow as pa, pyarrow.parquet as pq
@@ -162,7 +172,7 @@ print(json.dumps({"write_table_ms": per, "map_columns": columns, "settings": by_
 # Where a conversion's CPU time goes, stage by stage, as the pipeline runs (kemp's own functions wrapped with a
 # timer), for one format and map layout: with the format's default codec and with none, interleaved, best of
 # --repeat + 2 rounds (5 by default).
-_STAGES = r"""
+_STAGES = _KEEP_FREED + r"""
 import collections, json, sys, time
 import kemp_data.conversion.worker as worker
 import kemp_data.womd.adapter as adapter

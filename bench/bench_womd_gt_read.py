@@ -16,6 +16,10 @@ shared data, 0.95 MB, 83 tracks) and on one of --synthetic realistic synthetic s
     file (framing, CRCs, the tracks-only wire decode, Scene validation, ScenarioTracks);
   - full decode, for scale: `read_womd_file(file)` with the map (what conversion reads).
 
+Each input is measured twice, in two fresh processes, interleaved: with glibc malloc's defaults and after
+`kemp_data.io.memory.keep_freed_memory()` (what kemp's commands and worker processes set: blocks up to 32 MB from
+the heap, 64 MB of freed memory kept), which matters where the records' sizes vary, as real files' do.
+
 Prints GB/s of raw file bytes and ms per scenario, the median of --rounds.
 """
 
@@ -26,6 +30,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -76,7 +81,27 @@ def measure(path: Path, scenarios: int, rounds: int) -> dict[str, float]:
         ("full decode, maps included (conversion)", full))}
 
 
+MALLOC = ("glibc defaults", "keep_freed_memory")
+
+
+def _child(setting: str, path: Path, scenarios: int, rounds: int) -> dict[str, float]:
+    """`measure` in a fresh process, with malloc as `setting` says."""
+    proc = subprocess.run([sys.executable, __file__, "--child", setting, str(path), str(scenarios), str(rounds)],
+                          capture_output=True, text=True, check=False, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    if proc.returncode != 0:
+        raise SystemExit(f"measuring {path} ({setting}) failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--child"]:
+        setting, path, scenarios, rounds = sys.argv[2:6]
+        if setting == "keep_freed_memory":
+            from kemp_data.io.memory import keep_freed_memory
+
+            assert keep_freed_memory() or platform.libc_ver()[0] != "glibc"
+        print(json.dumps(measure(Path(path), int(scenarios), int(rounds))))
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--real", type=Path, default=REAL)
     ap.add_argument("--copies", type=int, default=300)
@@ -100,17 +125,25 @@ def main() -> None:
         }
         for name, (records, path) in inputs.items():
             write_tfrecord(path, records)
-            size = path.stat().st_size
-            seconds = measure(path, len(records), args.rounds)
-            results[name] = {"bytes": size, "scenarios": len(records), "seconds": seconds}
+            results[name] = {"bytes": path.stat().st_size, "scenarios": len(records),
+                             "seconds": {setting: {} for setting in MALLOC}}
+        for _ in range(2):  # two interleaved rounds of fresh processes, the faster of each
+            for name, (records, path) in inputs.items():
+                for setting in MALLOC:
+                    got = _child(setting, path, len(records), args.rounds)
+                    best = results[name]["seconds"][setting]
+                    for stage, sec in got.items():
+                        best[stage] = min(best.get(stage, float("inf")), sec)
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
-    print(f"one core, steady state, median of {args.rounds}; {machine}")
-    print("| input | pass | GB/s | ms per scenario |")
-    print("|---|---|---:|---:|")
+    print(f"one core, steady state, median of {args.rounds} in each process, the faster of 2 processes; {machine}")
+    print("| input | pass | malloc | GB/s | ms per scenario |")
+    print("|---|---|---|---:|---:|")
     for name, r in results.items():
-        for stage, s in r["seconds"].items():
-            print(f"| {name} ({r['bytes'] / 1e6:,.0f} MB) | {stage} | {r['bytes'] / s / 1e9:.2f} | "
-                  f"{s / r['scenarios'] * 1e3:.3f} |")
+        for stage in r["seconds"][MALLOC[0]]:
+            for setting in MALLOC:
+                sec = r["seconds"][setting][stage]
+                print(f"| {name} ({r['bytes'] / 1e6:,.0f} MB) | {stage} | {setting} | {r['bytes'] / sec / 1e9:.2f} | "
+                      f"{sec / r['scenarios'] * 1e3:.3f} |")
     if args.json:
         args.json.write_text(json.dumps({"machine": machine, "results": results}, indent=1))
 

@@ -14,6 +14,8 @@ from typing import Any
 
 import click
 
+from kemp_data.io.memory import keep_freed_memory
+
 # Remote file systems log each retry and failure with a traceback; kemp says the failure in one line that
 # names the URL (kemp_data.io.fs.RemoteError), so their records are not shown on the command line.
 QUIET_LOGGERS = ("gcsfs", "fsspec", "s3fs", "aiobotocore", "botocore", "adlfs", "google.auth", "urllib3")
@@ -33,6 +35,7 @@ def fail_on_error() -> Iterator[None]:
     from google.protobuf.message import DecodeError
 
     quiet_library_loggers()
+    keep_freed_memory()  # this is a kemp process: malloc keeps its freed blocks (kemp_data.io.memory)
     try:
         yield
     except (ValueError, OSError, RuntimeError, DecodeError) as exc:

@@ -21,6 +21,7 @@ from kemp_data.conversion.plan import Job, ShardTask
 from kemp_data.conversion.results import InputFile, SourceResult
 from kemp_data.conversion.staging import done_file, writing
 from kemp_data.io.fs import as_input, input_size, input_version
+from kemp_data.io.memory import keep_freed_memory
 from kemp_data.io.tfrecord import ReadStats
 from kemp_data.shards.manifest import crc32c_file, maps_file
 from kemp_data.shards.tracks import TracksWriter
@@ -63,6 +64,7 @@ def _exit_with(driver_pid: int) -> None:
 def init_worker(progress_queue: Any, driver_pid: int | None = None) -> None:
     global _progress_queue, _driver_pid
     _progress_queue = progress_queue
+    keep_freed_memory()  # a kemp worker process: malloc keeps its freed blocks (kemp_data.io.memory)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver handles Ctrl-C and stops the workers
     with contextlib.suppress(Exception):  # Linux: die with the parent rather than write on as an orphan
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG

@@ -20,6 +20,7 @@ from typing import Literal, Protocol, TypeVar
 import numba
 
 from kemp_data.io.fs import folder_files
+from kemp_data.io.memory import keep_freed_memory
 from kemp_data.io.pool import WorkerProcesses, start_context
 from kemp_metrics.errors import GroundTruthError
 
@@ -88,6 +89,7 @@ def _exit_now() -> None:
 
 def _init_worker(preload: Sequence[str]) -> None:
     numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
+    keep_freed_memory()  # a kemp worker process: malloc keeps its freed blocks (kemp_data.io.memory)
     for name in preload:  # what every task needs, imported while the caller is still busy
         importlib.import_module(name)
     atexit.register(_exit_now)  # registered last, so it runs first at exit
