@@ -17,7 +17,6 @@ worker pools of conversion and scoring in each worker. Elsewhere than glibc (mac
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import platform
 
 __all__ = ["keep_freed_memory"]
@@ -38,7 +37,7 @@ def keep_freed_memory() -> bool:
         _done = False
         if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
             try:
-                libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+                libc = ctypes.CDLL("libc.so.6")  # glibc's soname on every Linux it runs on
                 _done = bool(libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(
                     libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
             except (OSError, AttributeError):
