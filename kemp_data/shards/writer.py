@@ -141,9 +141,9 @@ def _float_encodings(schema: pa.Schema) -> dict[str, str]:
 
 def repeated_strings(parts: list[np.ndarray]) -> pa.Array:
     """A string column from parts that each repeat one value (the scenario id on each of a scene's map-table rows),
-    as an Arrow take of the distinct values: `pa.array` of a numpy unicode array converts every element, ~90 us
-    per scene's ~700 rows against ~5 us (bench/bench_map_layout.py's stage table, "samples writer"). A part that
-    holds different values is converted element by element, as before."""
+    as an Arrow take of the distinct values, where `pa.array` of a numpy unicode array converts every element
+    (~700 per scene; `bench/bench_map_layout.py --rev`, docs/benchmarks.md: Arrow IPC shards with the map table
+    ~5% faster to convert). A part that holds different values is converted element by element, as before."""
     if any(len(p) and not (p == p[0]).all() for p in parts):
         return pa.array(np.concatenate(parts), pa.string())
     kept = [p for p in parts if len(p)]
