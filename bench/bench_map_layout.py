@@ -36,7 +36,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _revs import revision_trees, tree_env
+from _revs import CHECK_TREE, revision_trees, tree_env
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATS = ("parquet", "arrow")
@@ -56,7 +56,7 @@ _CONVERT = _KEEP_FREED + r"""
 import json, os, sys, time
 from kemp_data.conversion import ConversionOptions, convert_womd
 from kemp_data.vectorize.config import VectorizeConfig
-warm, out, fmt, layout, targets, src = sys.argv[1:7]
+warm, out, fmt, layout, targets, src = sys.argv[2:8]
 config = VectorizeConfig.for_dataset("womd", targets=targets)
 opts = ConversionOptions(fmt=fmt, map_layout=layout, overwrite=True)
 convert_womd([warm], out + "-warm", config, opts)
@@ -76,7 +76,7 @@ print(json.dumps({"cpu": cpu, "wall": wall, "scenarios": s.scenarios, "samples":
 _READ = r"""
 import json, sys, time
 from kemp_data.shards.reader import iter_batches
-folder = sys.argv[1]
+folder = sys.argv[2]
 def read():
     return sum(len(b["track_id"]) for b in iter_batches(folder, 256))
 read()
@@ -111,7 +111,7 @@ import pyarrow as pa, pyarrow.parquet as pq
 from kemp_data.conversion import ConversionOptions, convert_womd
 from kemp_data.shards.writer import ZSTD_LEVEL, _float_encodings
 from kemp_data.vectorize.config import VectorizeConfig
-warm, out, src = sys.argv[1:4]
+warm, out, src = sys.argv[2:5]
 acc = collections.Counter()
 write_table = pq.ParquetWriter.write_table
 def timed(self, table, *a, **k):
@@ -180,7 +180,7 @@ import kemp_data.shards.writer as writer
 import kemp_data.shards.tracks as tracks
 from kemp_data.conversion import ConversionOptions, convert_womd
 from kemp_data.vectorize.config import VectorizeConfig
-warm, out, fmt, layout, src, rounds = sys.argv[1:7]
+warm, out, fmt, layout, src, rounds = sys.argv[2:8]
 acc = collections.Counter()
 clock = time.process_time
 def wrap(owner, name, stage):
@@ -220,16 +220,10 @@ print(json.dumps({k: v["ms"] for k, v in best.items()}))
 """
 
 
-# First in every child's code: kemp must come from the tree the child runs (its folder first on sys.path, before
-# the editable install's finder).
-_CHECK_TREE = ("import os, kemp_data; "
-               "assert kemp_data.__file__.startswith(os.environ['KEMP_BENCH_TREE']), kemp_data.__file__\n")
-
-
 def _run(script: str, *args: str, tree: Path = ROOT) -> dict:
-    env = {**tree_env(tree), "KEMP_BENCH_TREE": str(tree)}
-    proc = subprocess.run([sys.executable, "-c", _CHECK_TREE + script, *args], cwd=tree, env=env,
-                          capture_output=True, text=True, check=False)
+    """`script` in a child running `tree`'s code (its argv[1] is the tree, checked first: _revs.CHECK_TREE)."""
+    proc = subprocess.run([sys.executable, "-c", CHECK_TREE + script, str(tree), *args], cwd=tree,
+                          env=tree_env(tree), capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise SystemExit(f"benchmark run failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
