@@ -24,9 +24,9 @@ def test_records_of_varying_sizes_read_the_same_with_it(tmp_path: Path) -> None:
     path = tmp_path / "v.tfrecord"
     payloads = [bytes([i % 251]) * (900_000 + 37_000 * i) for i in range(12)]
     write_tfrecord(path, payloads)
-    code = ("import sys, hashlib; from kemp_data.io.memory import keep_freed_memory; assert keep_freed_memory() in "
-            "(True, False); from kemp_data.io.tfrecord import read_tfrecord; "
+    code = ("import sys, hashlib; from kemp_data.io.memory import keep_freed_memory; print(keep_freed_memory()); "
+            "from kemp_data.io.tfrecord import read_tfrecord; "
             "print(hashlib.sha256(b''.join(r.payload for r in read_tfrecord(sys.argv[1]))).hexdigest())")
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True,
-                         timeout=120).stdout
-    assert out.strip() == hashlib.sha256(b"".join(payloads)).hexdigest()
+                         timeout=120).stdout.split()
+    assert out == [str(keep_freed_memory()), hashlib.sha256(b"".join(payloads)).hexdigest()]
