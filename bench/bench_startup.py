@@ -110,7 +110,10 @@ def breakdown(work: Path, shards: Path, preds: Path, env: dict[str, str], rounds
 def compare_rev(rev: str, rounds: int) -> None:
     """kemp-preprocess and kemp-score (raw ground truth) of the fixtures, cold and warm, this checkout against
     `rev`, interleaved."""
-    code = CHECK_TREE + "import importlib; importlib.import_module(sys.argv[2]).main(sys.argv[3:])"
+    # As its console script runs it: the command object called, its arguments in sys.argv (a call of `main`, as
+    # click's CliRunner makes, would leave out what the script's call does, e.g. kemp_cli._exit's fast exit).
+    code = CHECK_TREE + ("import importlib; command = importlib.import_module(sys.argv[2]).main; "
+                         "sys.argv = sys.argv[2:]; command()")
     with revision_trees(rev, "kemp-startup-rev-") as (work, trees):
         preds = work / "cv.parquet"  # kemp-score's input, made once with a cache of its own
         setup = {**os.environ, "NUMBA_CACHE_DIR": str(work / "setup-cache")}

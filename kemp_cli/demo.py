@@ -45,6 +45,7 @@ from kemp_cli._common import (
     verbose_option,
     version_option,
 )
+from kemp_cli._exit import FastExitCommand
 from kemp_data.conversion import convert_womd
 from kemp_metrics.score.report import format_table, text_table, write_json
 from kemp_metrics.score.womd import score_womd
@@ -196,7 +197,7 @@ def run_demo(out_dir: str | os.PathLike[str] = "out/demo", *, steps: int = DEMO_
     return result
 
 
-@click.command(context_settings=CONTEXT)
+@click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
 @out_option("Output folder (new, empty, or an earlier kemp-demo output, which is replaced).", dest="out_dir",
             required=False, default=Path("out/demo"), folder=True)

@@ -21,10 +21,11 @@ from kemp_cli._common import (
     verbose_option,
     version_option,
 )
+from kemp_cli._exit import FastExitCommand
 from kemp_metrics.score.missing import MissingReport
 
 
-@click.command(context_settings=CONTEXT)
+@click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
 @click.argument("predictions", type=click.Path(path_type=Path))
 @out_option("Output archive (*.tar.gz).")

@@ -24,6 +24,7 @@ from kemp_cli._common import (
     verbose_option,
     version_option,
 )
+from kemp_cli._exit import FastExitCommand
 
 ENSEMBLE_FILE = "ensemble.json"  # {"members": [run dirs], "aggregate": "nms"|"cluster", "nms_threshold": m}
 _ENSEMBLE_KEYS = ("aggregate", "nms_threshold")
@@ -85,7 +86,7 @@ def split_paths(paths: tuple[Path, ...]) -> tuple[list[Path], list[Path], dict[s
     return checkpoints, shards, asked
 
 
-@click.command(context_settings=CONTEXT)
+@click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path), metavar="[CHECKPOINT...] SHARDS...")
 @out_option("The predictions Parquet file.")

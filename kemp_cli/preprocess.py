@@ -25,6 +25,7 @@ from kemp_cli._common import (
     version_option,
     workers_option,
 )
+from kemp_cli._exit import FastExitGroup
 from kemp_cli._warm import compile_ahead
 from kemp_data.scene import ObjectType
 from kemp_data.vectorize.config import VectorizeConfig
@@ -117,7 +118,7 @@ def _shared_options(f):
     return f
 
 
-@click.group(context_settings=CONTEXT)
+@click.group(cls=FastExitGroup, context_settings=CONTEXT)
 @version_option
 def main() -> None:
     """Convert motion-prediction datasets into agent-centric shard folders (Parquet, Arrow IPC or NPZ)."""

@@ -22,9 +22,10 @@ from kemp_cli._common import (
     version_option,
     workers_option,
 )
+from kemp_cli._exit import FastExitCommand
 
 
-@click.command(context_settings=CONTEXT)
+@click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
 @click.argument("predictions", type=click.Path(path_type=Path))
 @click.argument("more_ground_truth", nargs=-1, type=click.Path(path_type=Path), metavar="[GT...]")

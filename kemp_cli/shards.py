@@ -19,6 +19,7 @@ from kemp_cli._common import (
     verbose_option,
     version_option,
 )
+from kemp_cli._exit import FastExitGroup
 from kemp_data.scene import ObjectType
 
 _TYPES = [t.name.lower() for t in ObjectType if t != ObjectType.UNSET]
@@ -40,7 +41,7 @@ def _written(manifest: dict[str, Any], out: Path) -> str:
             f"{t['bytes_written']:,} bytes")
 
 
-@click.group(context_settings=CONTEXT)
+@click.group(cls=FastExitGroup, context_settings=CONTEXT)
 @version_option
 def main() -> None:
     """Look at, check, merge, split, filter and upgrade kemp shard folders.

@@ -23,6 +23,7 @@ from kemp_cli._common import (
     verbose_option,
     version_option,
 )
+from kemp_cli._exit import FastExitCommand
 
 VARIANTS = ["KEMP-I-LSTM", "KEMP-I-MLP", "KEMP-S", "LSTM", "MLP"]  # kemp_model.config.VARIANTS (no torch import)
 
@@ -74,7 +75,7 @@ def step_bar(max_steps: int, enabled: bool) -> Iterator[tuple[Callable[..., None
         yield update, lambda line: bar.write(line, file=sys.stdout)
 
 
-@click.command(context_settings=CONTEXT)
+@click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
 @click.argument("shards", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--val", "val", multiple=True, type=click.Path(path_type=Path),

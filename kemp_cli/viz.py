@@ -21,6 +21,7 @@ from kemp_cli._common import (
     verbose_option,
     version_option,
 )
+from kemp_cli._exit import FastExitCommand
 from kemp_viz import require_matplotlib
 
 # The largest picture kemp-viz draws (matplotlib's Agg renderer refuses sides over 2^16; memory goes first).
@@ -28,7 +29,7 @@ MAX_SIDE_PX = 16_384
 MAX_PIXELS = 16_384 * 16_384
 
 
-@click.command(context_settings=CONTEXT)
+@click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
 @click.argument("source", type=click.Path(path_type=Path))
 @out_option("The picture: FILE.png or FILE.svg.")
