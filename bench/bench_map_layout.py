@@ -166,7 +166,38 @@ for _ in range(3):  # interleaved rounds, best of all
             r = cost(t, **kw)
             if sub not in by_setting[label] or r["ms"] < by_setting[label][sub]["ms"]:
                 by_setting[label][sub] = r
-print(json.dumps({"write_table_ms": per, "map_columns": columns, "settings": by_setting}))
+# The default layout's samples table (map arrays in every sample): what its nested lists' levels cost, against
+# the same values as flat lists (one level: what Parquet would write without the shape in the type).
+convert_womd([src], out + "-samples", config, ConversionOptions(overwrite=True))
+per_sample = pq.read_table(sorted(Path(out + "-samples", "samples").glob("*.parquet"))[0])
+def flattened(table, names):
+    cols, fields = [], []
+    for field, col in zip(table.schema, table.columns):
+        if field.name in names and pa.types.is_fixed_size_list(field.type.value_type):
+            values, size = col.combine_chunks(), 1
+            while pa.types.is_fixed_size_list(values.type):
+                size *= values.type.list_size
+                values = values.flatten()
+            col = pa.FixedSizeListArray.from_arrays(values, size)
+            field = pa.field(field.name, pa.list_(pa.field("element", values.type, nullable=False), size),
+                             nullable=False)
+        cols.append(col)
+        fields.append(field)
+    return pa.Table.from_arrays(cols, schema=pa.schema(fields))
+arrays = [f.name for f in per_sample.schema if pa.types.is_fixed_size_list(f.type)]
+variants = {"as written (nested lists, the shape in the type)": per_sample,
+            "the map columns as flat lists": flattened(per_sample, {"map_xy", "map_dir", "map_valid"}),
+            "every array column as a flat list": flattened(per_sample, set(arrays))}
+flat_samples: dict = {}
+for _ in range(3):  # interleaved rounds, best of all
+    for label, table in variants.items():
+        for codec in ("zstd", "none"):
+            key = f"{label}, {codec}"
+            r = cost(table, compression=codec, row_group_size=128)
+            if key not in flat_samples or r["ms"] < flat_samples[key]["ms"]:
+                flat_samples[key] = r
+print(json.dumps({"write_table_ms": per, "map_columns": columns, "settings": by_setting,
+                  "flat_samples": flat_samples}))
 """
 
 # Where a conversion's CPU time goes, stage by stage, as the pipeline runs (kemp's own functions wrapped with a
@@ -352,6 +383,11 @@ def _print_writers(w: dict, targets: str) -> None:
     for label, r in w["settings"].items():
         cells = " | ".join(f"{r[sub]['ms']:.3f} ({r[sub]['kB']:.1f})" for sub in ("samples", "maps", "tracks"))
         print(f"| {label} | {cells} |")
+    print()
+    print("| the default layout's samples table, written alone (Parquet, kemp's options) | ms / scenario | kB / scenario |")
+    print("|---|---:|---:|")
+    for label, r in w.get("flat_samples", {}).items():
+        print(f"| {label} | {r['ms']:.3f} | {r['kB']:.1f} |")
 
 
 def _compare(args: argparse.Namespace) -> None:

@@ -242,9 +242,23 @@ def _run(
         else:
             shared = _SharedPredictions.save(preds, folder)
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios, shared), shared
-        missing, num_gt, total = _merge(preds, map_ground_truth(ground_truth, scorer, scenario_ids=wanted,
-                                                                pool=pool), progress)
+        parts = map_ground_truth(ground_truth, scorer, scenario_ids=wanted, pool=pool)
+        if pool is not None and evaluate:
+            parts = _aggregating_early(parts, config)
+        missing, num_gt, total = _merge(preds, parts, progress)
     return preds, missing, num_gt, total
+
+
+def _aggregating_early(parts: Iterator[_Partial], config: MotionMetricsConfig) -> Iterator[_Partial]:
+    """The parts as they come; the first one with units is also aggregated once, its result thrown away, so
+    that this process loads the aggregation's numba kernels (0.25-0.3 s from the cache, once per process)
+    while the workers are still decoding, instead of after the last part, when it is all that is left to do."""
+    warmed = False
+    for part in parts:
+        if not warmed and part.parts:
+            aggregate_units(part.parts[0], config)
+            warmed = True
+        yield part
 
 
 def _merge(preds: PredictionSet, parts: Iterator[_Partial], progress: Callable[[int], None] | None):

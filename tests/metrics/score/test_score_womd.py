@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+import kemp_metrics.score.womd as womd
 from kemp_metrics.io.womd.ground_truth import iter_ground_truth, load_scenario_tracks, resolve_ground_truth
 from kemp_metrics.score.womd import score_womd
 from kemp_metrics.womd import MotionMetricsConfig
@@ -73,6 +74,27 @@ def test_result_does_not_depend_on_chunking_row_order_or_workers(noisy, syntheti
                                  row_group_size=7)
     assert score_womd(shuffled, synthetic_raw).to_dict() == base
     assert score_womd(p16, synthetic_raw, workers=2).to_dict() == base
+
+
+def test_with_workers_this_process_aggregates_a_first_part_early(noisy, synthetic_raw, monkeypatch):
+    """With worker processes, the first part's units are aggregated once while the others are decoded (to load
+    the aggregation's kernels early), and that result is thrown away: the same numbers as without."""
+    _, p16, _ = noisy
+    base = score_womd(p16, synthetic_raw)
+    calls: list[int] = []
+    real = womd.aggregate_units
+
+    def counted(evaluation, config):
+        calls.append(evaluation.num_units)
+        return real(evaluation, config)
+
+    monkeypatch.setattr(womd, "aggregate_units", counted)
+    assert score_womd(p16, synthetic_raw).to_dict() == base.to_dict()
+    assert calls == [base.evaluation.num_units]  # one process: aggregated once, at the end
+    calls.clear()
+    with_workers = score_womd(p16, synthetic_raw, workers=2)
+    assert with_workers.to_dict() == base.to_dict()
+    assert len(calls) == 2 and 0 < calls[0] < calls[1] == base.evaluation.num_units
 
 
 def test_without_a_mode_column_file_order_orders_the_modes(noisy, synthetic_raw, tmp_path):
