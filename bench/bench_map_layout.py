@@ -384,7 +384,8 @@ def _print_writers(w: dict, targets: str) -> None:
         cells = " | ".join(f"{r[sub]['ms']:.3f} ({r[sub]['kB']:.1f})" for sub in ("samples", "maps", "tracks"))
         print(f"| {label} | {cells} |")
     print()
-    print("| the default layout's samples table, written alone (Parquet, kemp's options) | ms / scenario | kB / scenario |")
+    print("| the default layout's samples table, written alone (Parquet, kemp's options) | ms / scenario "
+          "| kB / scenario |")
     print("|---|---:|---:|")
     for label, r in w.get("flat_samples", {}).items():
         print(f"| {label} | {r['ms']:.3f} | {r['kB']:.1f} |")

@@ -41,10 +41,16 @@ def test_bench_womd_gt_read(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow  # two cold numba compiles
-def test_bench_kth_smallest(tmp_path: Path) -> None:
-    out = run_bench("bench_kth_smallest.py", "--rounds", "1", "--json", str(tmp_path / "k.json"))
-    assert "| `kth_smallest` |" in out and "| `np.partition` |" in out
-    assert set(json.loads((tmp_path / "k.json").read_text())) == {"kth_smallest", "np.partition"}
+def test_bench_sorting(tmp_path: Path) -> None:
+    out = run_bench("bench_sorting.py", "--rounds", "1", "--json", str(tmp_path / "k.json"))
+    for name in ("kth_smallest", "np.partition", "stable_argsort", "np.argsort (mergesort)"):
+        assert f"| `{name}` |" in out
+    results = json.loads((tmp_path / "k.json").read_text())
+    assert {kind: set(rows) for kind, rows in results.items()} == {
+        "selection": {"kth_smallest", "np.partition"}, "stable argsort": {"stable_argsort", "np.argsort (mergesort)"}}
+    for rows in results.values():
+        for runs in rows.values():
+            assert runs[0]["compile_s"] > 0 and all(v > 0 for v in runs[0]["run_us"].values())
 
 
 @pytest.mark.slow  # ~30 child processes, each importing torch

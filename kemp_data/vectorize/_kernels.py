@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kemp_data.jit import njit
-from kemp_data.sorting import kth_smallest, sorted_copy
+from kemp_data.sorting import kth_smallest, sorted_copy, stable_argsort
 
 
 @njit
@@ -283,7 +283,7 @@ def nearest_segments(point_offsets, points, feature, first, length, geometry, qx
         for i in range(nc):
             g = cand[i]
             dc[i] = _table_distance(point_offsets, points, feature[g], first[g], length[g], x, y)
-        order = np.argsort(dc[:nc], kind="mergesort")  # stable: ties keep the lower segment index
+        order = stable_argsort(dc[:nc])  # ties keep the lower segment index
         for r in range(cnt):
             chosen[k, r] = cand[order[r]]
     return cnt
@@ -519,7 +519,7 @@ def nearest_rows(d, k_cap, values, fill, out):
     r_count, c_count = d.shape
     cnt = min(k_cap, c_count)
     for r in range(r_count):
-        order = np.argsort(d[r], kind="mergesort")
+        order = stable_argsort(d[r])
         for i in range(k_cap):
             if i < cnt and d[r, order[i]] < np.inf:
                 out[r, i] = values[order[i]]
