@@ -18,7 +18,9 @@ per CPU-second are what one loader core feeds a GPU.
 
 First, with the first target setting, Parquet, map layout table: where the writer's time goes (each table's
 `ParquetWriter.write_table` CPU time per scenario, best of 3 conversions), each map-table column written alone,
-and kemp's Parquet writer settings against others on each of the three tables, interleaved; and, for each format
+and kemp's Parquet writer settings against others on each of the three tables, interleaved; the default
+layout's samples table written as it is and with the same values as flat lists (what the nested lists' levels,
+the shapes in the types, cost Parquet), with zstd and with no codec, interleaved; and, for each format
 and map layout, where a conversion's CPU time goes stage by stage (decode, Scene, vectorize, the samples writer, the
 tracks table, the outputs' CRCs, the rest), with the format's default codec and with none (`--writers-only`: just
 those). `--rev REV`: only the conversions, of this checkout and of the git revision REV (a temporary worktree),

@@ -21,6 +21,9 @@ one-time set-up of its compilation target, which loads its implementation module
 command itself (the other kernels' cache loads, pyarrow's first table, which imports pandas to ask whether its
 input is a pandas object, and the work). And the modules imported in all, by package, and the kernels loaded.
 
+With --compile-profile N, only what a cold cache compiles: each command's steps in one process on an empty
+cache, every kernel's compile timed (numba's compile events), the N longest printed.
+
 With --rev, only `kemp-preprocess womd` of the fixtures and `kemp-score` of them (the raw files as ground
 truth), cold and warm, for this checkout and for the git revision REV (a temporary worktree), each run as
 `python -c` from inside its tree, the two alternating round by round so that the machine's drift hits both
@@ -107,6 +110,60 @@ def breakdown(work: Path, shards: Path, preds: Path, env: dict[str, str], rounds
             print(f"| {k:<48} | {statistics.median(r[k] for r in runs):8.3f} |")
 
 
+# What a cold cache compiles, kernel by kernel: numba's "numba:compile" events (each a dispatcher compiling one
+# signature: typing, lowering and LLVM), timed by a listener; exclusive = without the callees it compiled.
+COMPILES = r"""
+import json, sys, time
+from pathlib import Path
+from numba.core import event
+records, stack = [], []
+class Listener(event.Listener):
+    def on_start(self, ev):
+        stack.append((time.perf_counter(), []))
+    def on_end(self, ev):
+        start, callees = stack.pop()
+        incl = time.perf_counter() - start
+        fn = getattr(ev.data["dispatcher"], "py_func", None)
+        name = f"{fn.__module__}.{fn.__qualname__}" if fn is not None else str(ev.data["dispatcher"])
+        records.append({"kernel": name, "inclusive_s": incl, "exclusive_s": incl - sum(callees)})
+        if stack:
+            stack[-1][1].append(incl)
+event.register("numba:compile", Listener())
+work = Path(sys.argv[2])
+t = time.perf_counter()
+if sys.argv[1] == "preprocess":
+    from kemp_data.conversion import convert_womd
+    convert_womd(sorted(Path(sys.argv[3]).iterdir()), work / "shards")
+else:
+    from kemp_cli._warm import TASKS, _synthetic_payload
+    from kemp_data.womd import decode_scenario
+    decode_scenario(_synthetic_payload(1), "numba", tracks_only=True)
+    TASKS["score"](work)
+print(json.dumps({"total_s": time.perf_counter() - t, "compiles": records}))
+"""
+
+
+def compile_profile(top: int) -> None:
+    """Each command's steps in one fresh process on an empty cache (kemp-preprocess womd of the fixtures, with
+    the wire decoder; kemp-score's: the decoder's tracks-only variant, then what _warm's "score" task runs),
+    every kernel compiled, the longest first."""
+    for command in ("preprocess", "score"):
+        with tempfile.TemporaryDirectory(prefix="kemp-compiles-") as tmp:
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "cache")}
+            out = subprocess.run([sys.executable, "-c", COMPILES, command, tmp, str(FIXTURES)], env=env,
+                                 capture_output=True, text=True, check=True).stdout
+        r = json.loads(out.strip().splitlines()[-1])
+        compiles = sorted(r["compiles"], key=lambda c: -c["exclusive_s"])
+        kemp = sum(c["exclusive_s"] for c in compiles if c["kernel"].startswith("kemp"))
+        print(f"\n{command}: {r['total_s']:.2f} s in all (imports and work included), {len(compiles)} compiles, "
+              f"{sum(c['exclusive_s'] for c in compiles):.2f} s of them ({kemp:.2f} s in kemp's own kernels, the "
+              "rest numpy functions numba compiles for them)")
+        print("| kernel | exclusive s | inclusive s (with the callees it compiled) |")
+        print("|---|---:|---:|")
+        for c in compiles[:top]:
+            print(f"| `{c['kernel']}` | {c['exclusive_s']:.2f} | {c['inclusive_s']:.2f} |")
+
+
 def compare_rev(rev: str, rounds: int) -> None:
     """kemp-preprocess and kemp-score (raw ground truth) of the fixtures, cold and warm, this checkout against
     `rev`, interleaved."""
@@ -147,7 +204,12 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None, help="also write every measurement here")
     parser.add_argument("--rev", help="compare kemp-preprocess's start-up with this git revision's, side by side")
+    parser.add_argument("--compile-profile", type=int, metavar="N", default=0,
+                        help="only what a cold cache compiles, per command: the N longest compiles")
     args = parser.parse_args()
+    if args.compile_profile:
+        compile_profile(args.compile_profile)
+        return
     if args.rev:
         compare_rev(args.rev, args.rounds)
         return

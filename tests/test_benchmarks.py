@@ -53,6 +53,20 @@ def test_bench_sorting(tmp_path: Path) -> None:
             assert runs[0]["compile_s"] > 0 and all(v > 0 for v in runs[0]["run_us"].values())
 
 
+@pytest.mark.slow  # two cold caches: every kernel of preprocess and of score compiled
+def test_bench_startup_compile_profile() -> None:
+    out = run_bench("bench_startup.py", "--compile-profile", "40")
+    preprocess, score = out.split("\nscore: ")
+    assert "| `kemp_data.womd._wire._decode` |" in preprocess  # the wire decoder, the largest
+    assert "| `kemp_data.vectorize._kernels.nearest_segments` |" in preprocess
+    assert "| `kemp_metrics.womd._kernels.evaluate_units` |" in score and "_kernels.nearest" not in score
+    assert "mergesort" not in out and "partition" not in out  # replaced by kemp_data.sorting
+    for line in out.splitlines():
+        if line.startswith("| `"):
+            exclusive, inclusive = (float(v) for v in line.rstrip(" |").split(" | ")[1:])
+            assert 0 < exclusive <= inclusive + 1e-9
+
+
 @pytest.mark.slow  # ~30 child processes, each importing torch
 def test_bench_loader(tmp_path: Path) -> None:
     out = run_bench("bench_loader.py", "--workdir", str(tmp_path), "--scenarios", "4", "--targets", "2",
@@ -69,6 +83,11 @@ def test_bench_map_layout(tmp_path: Path) -> None:
                     "--repeat", "1", "--json", str(tmp_path / "m.json"))
     assert "| 3 | 3.0 | arrow | table |" in out and "| parquet | table |" in out
     assert "| xy as a flat (40,) list |" in out and "| no page checksums |" in out
+    flat = json.loads((tmp_path / "m.json").read_text())["writers"]["flat_samples"]
+    assert set(flat) == {f"{v}, {c}" for v in ("as written (nested lists, the shape in the type)",
+                                                "the map columns as flat lists", "every array column as a flat list")
+                         for c in ("zstd", "none")}
+    assert all(r["ms"] > 0 and r["kB"] > 0 for r in flat.values())
     report = json.loads((tmp_path / "m.json").read_text())
     assert set(report["convert"]) == {f"{t}/{f}/{m}" for t in ("2", "3") for f in ("parquet", "arrow")
                                       for m in ("samples", "table")}

@@ -25,6 +25,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from kemp_data.io.arrow import to_numpy
 from kemp_data.io.fs import folder_files
 from kemp_data.io.sniff import sniff
 from kemp_metrics.errors import PredictionError, listed_rows
@@ -87,20 +88,20 @@ def _check_schema(path: Path, schema) -> bool:
 
 def _null_rows(path: Path, name: str, col, base: int) -> None:
     if col.null_count:
-        bad = np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False)) + base
+        bad = np.flatnonzero(to_numpy(col.is_null())) + base
         raise PredictionError(f"{path}: column {name} is null in {listed_rows(bad.tolist())}")
 
 
 def _points(path: Path, name: str, col, base: int) -> tuple[np.ndarray, np.ndarray]:
     """A list column → (lengths (n,), flat float32 values)."""
     _null_rows(path, name, col, base)
-    lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
+    lengths = to_numpy(pc.list_value_length(col)).astype(np.int64)
     flat = pc.list_flatten(col)
     if flat.null_count:
         owner = np.repeat(np.arange(len(lengths)), lengths)
-        bad = np.unique(owner[flat.is_null().to_numpy(zero_copy_only=False)]) + base
+        bad = np.unique(owner[to_numpy(flat.is_null())]) + base
         raise PredictionError(f"{path}: column {name} holds null values in {listed_rows(bad.tolist())}")
-    return lengths, flat.to_numpy(zero_copy_only=False).astype(np.float32, copy=False)
+    return lengths, to_numpy(flat).astype(np.float32, copy=False)
 
 
 def _batch_xy(path: Path, batch, base: int) -> np.ndarray:
@@ -185,7 +186,7 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
         if not pa.types.is_dictionary(sid_col.type):
             sid_col = sid_col.dictionary_encode()
         local_names = [str(s) for s in sid_col.dictionary.to_pylist()]
-        indices = sid_col.indices.to_numpy(zero_copy_only=False).astype(np.int64)
+        indices = to_numpy(sid_col.indices).astype(np.int64)
         empty = [i for i, s in enumerate(local_names) if not s]
         if empty:
             bad = np.flatnonzero(np.isin(indices, empty)) + file_base
@@ -196,8 +197,8 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
                 names.append(s)
         remap = np.array([code_of[s] for s in local_names], dtype=np.int64)
         code[out] = remap[indices]
-        track[out] = batch.column("track_id").to_numpy(zero_copy_only=False)
-        sc = batch.column("score").to_numpy(zero_copy_only=False).astype(np.float32)
+        track[out] = to_numpy(batch.column("track_id"))
+        sc = to_numpy(batch.column("score")).astype(np.float32)
         bad = np.flatnonzero(~np.isfinite(sc))
         if bad.size:
             raise PredictionError(f"{file}: score is NaN or inf in {listed_rows(bad + file_base)}")
@@ -208,7 +209,7 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
                 f">= 0 (they rank the modes and are normalised for the overlap rate)"
             )
         score[out] = sc
-        mode[out] = batch.column("mode").to_numpy(zero_copy_only=False) if has_mode else np.arange(out.start,
+        mode[out] = to_numpy(batch.column("mode")) if has_mode else np.arange(out.start,
                                                                                                    out.stop)
     if total == 0:
         raise PredictionError(f"{path}: no prediction rows")
