@@ -26,6 +26,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data import __version__
+from kemp_data.io.arrow import to_numpy
 from kemp_data.io.atomic import write_failure_reason
 from kemp_data.scene import ObjectType
 from kemp_data.shards.manifest import (
@@ -568,11 +569,11 @@ def _v1_batches(path: Path, shapes: dict[str, list[int]]) -> Iterator[dict[str, 
         for name in batch.schema.names:
             col = batch.column(name)
             if pa.types.is_fixed_size_list(col.type):
-                out[name] = col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), *shapes[name])
+                out[name] = to_numpy(col.flatten()).reshape(len(col), *shapes[name])
             elif pa.types.is_string(col.type) or pa.types.is_dictionary(col.type):
                 out[name] = np.asarray(col.to_pylist(), dtype=object)
             else:
-                out[name] = col.to_numpy(zero_copy_only=False)
+                out[name] = to_numpy(col)
         yield out
 
 

@@ -13,6 +13,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from kemp_data.io.arrow import to_numpy
 from kemp_data.shards.manifest import MANIFEST, ShardError, check_size, map_layout, read_manifest, verify_file
 from kemp_data.shards.schema import (
     COLUMNS,
@@ -66,11 +67,11 @@ def _arrow_to_numpy(batch: pa.RecordBatch | pa.Table) -> dict[str, np.ndarray]:
             flat = col
             for _ in shape:
                 flat = flat.flatten()  # honours slice offsets at every level
-            out[name] = flat.to_numpy(zero_copy_only=False).reshape(len(col), *shape)
+            out[name] = to_numpy(flat).reshape(len(col), *shape)
         elif pa.types.is_string(col.type) or pa.types.is_dictionary(col.type):
             out[name] = np.asarray(col.to_pylist(), dtype=object)
         else:
-            out[name] = col.to_numpy(zero_copy_only=False)
+            out[name] = to_numpy(col)
     return out
 
 

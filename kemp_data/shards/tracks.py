@@ -21,6 +21,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from kemp_data.io.arrow import to_numpy
 from kemp_data.jit import njit
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import ShardError, read_manifest, verify_file
@@ -292,7 +293,7 @@ class TracksWriter:
 
 def _lists(col: pa.Array) -> tuple[np.ndarray, np.ndarray]:
     """A list column as (flat values, offsets) numpy arrays, without going through Python objects."""
-    return col.values.to_numpy(zero_copy_only=False), col.offsets.to_numpy()
+    return to_numpy(col.values), to_numpy(col.offsets)
 
 
 def _batches(path: str | os.PathLike[str]) -> Iterator[pa.RecordBatch]:
