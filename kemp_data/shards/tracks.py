@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
-from kemp_data.io.arrow import to_numpy
+from kemp_data.io.arrow import from_numpy, to_numpy
 from kemp_data.jit import njit
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import ShardError, read_manifest, verify_file
@@ -104,7 +104,7 @@ def _list_array(parts: list[np.ndarray], dtype: np.dtype | type, value_type: pa.
 
 
 def _list_of(offsets: np.ndarray, values: np.ndarray, value_type: pa.DataType) -> pa.ListArray:
-    return pa.ListArray.from_arrays(pa.array(offsets, pa.int32()), pa.array(values, value_type))
+    return pa.ListArray.from_arrays(from_numpy(offsets, pa.int32()), from_numpy(values, value_type))
 
 
 @njit
@@ -250,11 +250,11 @@ class TracksWriter:
         step_offsets = np.zeros(len(r) + 1, np.int32)
         np.cumsum([len(x.valid) for x in r], out=step_offsets[1:])
         cols = [
-            pa.array([x.dataset for x in r], pa.string()),
-            pa.array([x.scenario_id for x in r], pa.string()),
-            pa.array([x.current_index for x in r], pa.int32()),
-            pa.array([len(x.track_id) for x in r], pa.int32()),
-            pa.array([x.num_steps for x in r], pa.int32()),
+            from_numpy([x.dataset for x in r], pa.string()),
+            from_numpy([x.scenario_id for x in r], pa.string()),
+            from_numpy([x.current_index for x in r], pa.int32()),
+            from_numpy([len(x.track_id) for x in r], pa.int32()),
+            from_numpy([x.num_steps for x in r], pa.int32()),
             _list_array([x.track_id for x in r], np.int64, pa.int64()),
             _list_array([x.object_type for x in r], np.int8, pa.int8()),
             _list_of(step_offsets * 2, np.concatenate([x.xy for x in r]).reshape(-1), pa.float64()),
@@ -262,9 +262,9 @@ class TracksWriter:
             _list_of(step_offsets, np.concatenate([x.valid for x in r]), pa.bool_()),
             _list_array([x.tracks_to_predict for x in r], np.int32, pa.int32()),
             _list_array([x.difficulty for x in r], np.int8, pa.int8()),
-            pa.array([x.sdc_index for x in r], pa.int32()),
-            pa.ListArray.from_arrays(pa.array(name_offsets, pa.int32()),
-                                     pa.array([n for x in names for n in x], pa.string())),
+            from_numpy([x.sdc_index for x in r], pa.int32()),
+            pa.ListArray.from_arrays(from_numpy(name_offsets, pa.int32()),
+                                     from_numpy([n for x in names for n in x], pa.string())),
         ]
         self._writer.write_table(pa.Table.from_arrays(cols, schema=SCHEMA))
         self._rows = []

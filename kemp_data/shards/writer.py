@@ -14,6 +14,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from kemp_data.io.arrow import from_numpy
 from kemp_data.shards.manifest import EXTENSION
 from kemp_data.shards.schema import COLUMNS, MAP_LAYOUTS, arrow_schema, columns, maps_schema, shape_of
 from kemp_data.vectorize.config import VectorizeConfig
@@ -116,14 +117,14 @@ def to_arrow(batch: dict[str, np.ndarray | pa.Array], schema: pa.Schema) -> pa.R
         if isinstance(a, pa.Array):
             arrays.append(a)
         elif kind == _FIXED_LIST:
-            arr = pa.array(a.reshape(-1), type=value_type)  # a view when C-contiguous, else a contiguous copy
+            arr = from_numpy(a.reshape(-1), value_type)  # a view when C-contiguous, else a contiguous copy
             for t in lists:
                 arr = pa.FixedSizeListArray.from_arrays(arr, type=t)
             arrays.append(arr)
         elif kind == _STRING:
-            arrays.append(pa.array(a, pa.string()))  # str or object arrays, converted in C
+            arrays.append(from_numpy(a, pa.string()))
         else:
-            arrays.append(pa.array(np.ascontiguousarray(a), type=value_type))
+            arrays.append(from_numpy(a, value_type))
     return pa.RecordBatch.from_arrays(arrays, schema=schema)
 
 
@@ -145,11 +146,11 @@ def repeated_strings(parts: list[np.ndarray]) -> pa.Array:
     (~700 per scene; `bench/bench_map_layout.py --rev`, docs/benchmarks.md: Arrow IPC shards with the map table
     ~5% faster to convert). A part that holds different values is converted element by element, as before."""
     if any(len(p) and not (p == p[0]).all() for p in parts):
-        return pa.array(np.concatenate(parts), pa.string())
+        return from_numpy(np.concatenate(parts), pa.string())
     kept = [p for p in parts if len(p)]
-    values = pa.array([str(p[0]) for p in kept], pa.string())
+    values = from_numpy([str(p[0]) for p in kept], pa.string())
     index = np.repeat(np.arange(len(kept), dtype=np.int32), [len(p) for p in kept])
-    return values.take(pa.array(index))
+    return values.take(from_numpy(index, pa.int32()))
 
 
 class _TableFile:

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kemp_data.io.arrow import to_numpy
+from kemp_data.io.arrow import from_numpy, to_numpy
 
 TYPES = [pa.int8(), pa.int16(), pa.int32(), pa.int64(), pa.uint8(), pa.uint32(), pa.uint64(), pa.float32(),
          pa.float64(), pa.bool_()]
@@ -66,3 +66,48 @@ def test_no_pandas_import(tmp_path: Path) -> None:
             "print('pandas' in sys.modules)\n")
     proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "False"
+
+
+def _same_array(got: pa.Array, expected: pa.Array) -> None:
+    assert got.type == expected.type
+    assert got.equals(expected), (got, expected)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(TYPES), st.lists(st.integers(-300, 300), max_size=70),
+       st.sampled_from(["list", np.int64, np.int32, np.float64, np.uint8]))
+def test_from_numpy_is_pa_array(t: pa.DataType, values: list[int], given_as: object) -> None:
+    """Lists and numpy arrays of every dtype, into every type: the same array as pa.array, or pa.array's own
+    error where a value does not fit."""
+    data: object = [bool(v % 2) for v in values] if t == pa.bool_() else values
+    if given_as != "list":
+        try:
+            data = np.asarray(data).astype(given_as)  # type: ignore[call-overload]
+        except OverflowError:
+            return
+    try:
+        expected = pa.array(data, t)
+    except (pa.ArrowInvalid, OverflowError) as exc:
+        with pytest.raises(type(exc)):
+            from_numpy(data, t)  # type: ignore[arg-type]
+        return
+    _same_array(from_numpy(data, t), expected)  # type: ignore[arg-type]
+
+
+@given(st.lists(st.text(max_size=8), max_size=30))
+def test_from_numpy_strings(values: list[str]) -> None:
+    """Each string whole, as pa.array takes a list; pa.array of a numpy unicode array stops at a NUL character,
+    the one difference (no scenario id has one)."""
+    for data in (values, np.array(values, dtype=str), np.array(values, dtype=object)):
+        held = data.tolist() if isinstance(data, np.ndarray) else data  # (numpy drops trailing NULs itself)
+        _same_array(from_numpy(data, pa.string()), pa.array(held, pa.string()))
+        if not any("\x00" in v for v in values):
+            _same_array(from_numpy(data, pa.string()), pa.array(data, pa.string()))
+
+
+def test_from_numpy_wraps_contiguous_numbers_and_leaves_nulls_to_pyarrow() -> None:
+    a = np.arange(6, dtype=np.float32)
+    assert np.shares_memory(np.frombuffer(from_numpy(a, pa.float32()).buffers()[1], np.float32), a)
+    _same_array(from_numpy(a[::2], pa.float32()), pa.array(a[::2], pa.float32()))
+    _same_array(from_numpy(["a", None], pa.string()), pa.array(["a", None], pa.string()))
+    _same_array(from_numpy([1, None], pa.int32()), pa.array([1, None], pa.int32()))
