@@ -1,6 +1,7 @@
 """Benchmark: scoring WOMD predictions, whole process, kemp-score vs the usual official path, side by side.
 
     python bench/bench_womd_score.py [--workdir DIR] [--files 4,15,38,150] [--official-max-files N] [--json FILE]
+    python bench/bench_womd_score.py --rev REV [--files 7] [--repeat 5]   # kemp-score: this checkout against REV
 
 Generates a synthetic validation-sized set (reused from --workdir if already there): 150 raw Scenario
 TFRecord files of 294 scenarios (44,100 scenarios, like WOMD validation's 150 shards), 80 tracks x 91 steps
@@ -18,7 +19,11 @@ just before so that every path starts with them in the page cache:
     op, one global op call), only up to the size whose projected peak memory fits in this machine.
 Peak RSS: the largest process of the tree (wait4) and the sampled sum over the tree (kemp's decode
 workers included); CPU: user + system time of the whole tree. Each measurement is the fastest of
---repeat runs. The kemp and official numbers are compared (max |difference| per metric).
+--repeat runs, the paths interleaved round by round (this host's speed drifts within minutes). The kemp and
+official numbers are compared (max |difference| per metric).
+
+With --rev REV, only kemp-score on the first size, this checkout against the git revision REV (a temporary
+worktree), each tree's own code, interleaved: the best, median and range of --repeat runs each.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import json
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import threading
@@ -35,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _revs import CHECK_TREE, revision_trees, tree_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PER_FILE = 294  # scenarios per file: 44,100 in 150 files, like WOMD validation
@@ -180,11 +187,11 @@ def _tree_rss_mb(pid: int) -> float:
     return total / 1024
 
 
-def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 1800) -> dict:
+def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 1800, cwd: Path | None = None) -> dict:
     """Run cmd: wall seconds, the exact peak RSS of the largest process of its tree (wait4), and the peak of
     the summed RSS of the tree sampled every 50 ms (kemp's decode workers run beside the main process)."""
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True, cwd=cwd)
     peak = {"tree": 0.0}
     done = threading.Event()
 
@@ -229,17 +236,27 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
             "load_before": os.getloadavg()[0]}
 
 
-def best_of(repeat: int, cmd: list[str], inputs: list[str], what: str, env: dict | None = None) -> dict:
-    """The fastest of ``repeat`` runs (inputs warmed before each); the peak RSS is the largest of all runs."""
-    runs = []
+Path_ = tuple[list[str], list[str], dict | None, Path | None]  # a command, its inputs, environment, working folder
+
+
+def best_of(repeat: int, paths: dict[str, Path_]) -> dict[str, dict]:
+    """For each path (name: (command, its inputs, its environment, its working folder)), the fastest of
+    ``repeat`` runs, the paths interleaved round by round so that this host's drift hits them alike (inputs
+    warmed before each run); the peak RSS is the largest of all runs, and every run's wall time is kept."""
+    runs: dict[str, list[dict]] = {name: [] for name in paths}
     for _ in range(max(1, repeat)):
-        warm(inputs)
-        runs.append(_check(run_measured(cmd, env=env), what))
-    best = dict(min(runs, key=lambda r: r["wall_s"]))
-    best["peak_rss_mb"] = max(r["peak_rss_mb"] for r in runs)
-    best["tree_rss_mb"] = max(r["tree_rss_mb"] for r in runs)
-    best["runs"] = len(runs)
-    return best
+        for name, (cmd, inputs, env, cwd) in paths.items():
+            warm(inputs)
+            runs[name].append(_check(run_measured(cmd, env=env, cwd=cwd), name))
+    out = {}
+    for name, rs in runs.items():
+        best = dict(min(rs, key=lambda r: r["wall_s"]))
+        best["peak_rss_mb"] = max(r["peak_rss_mb"] for r in rs)
+        best["tree_rss_mb"] = max(r["tree_rss_mb"] for r in rs)
+        best["runs"] = len(rs)
+        best["walls_s"] = [r["wall_s"] for r in rs]
+        out[name] = best
+    return out
 
 
 LIBRARY_CHILD = r"""
@@ -283,6 +300,38 @@ def _check(rec: dict, what: str) -> dict:
     return rec
 
 
+# kemp-score as its console script runs it, from inside a tree (bench/_revs.py): argv[1] the tree, the rest its
+# arguments.
+REV_CHILD = CHECK_TREE + ("from kemp_cli.score import main as command; sys.argv = ['kemp-score', *sys.argv[2:]]; "
+                          "command()")
+
+
+def compare_rev(args: argparse.Namespace, nf: int) -> None:
+    """--rev: kemp-score of this checkout and of the revision on the first size, interleaved round by round
+    (each tree's own code; a first, untimed run each compiles or loads its kernels)."""
+    raw = sorted((args.workdir / "raw").glob("validation.tfrecord-*"))
+    files = [str(p) for p in raw[:nf]]
+    parquet, units = write_predictions(args.workdir, nf * PER_FILE)
+    with revision_trees(args.rev, "kemp-score-rev-") as (work, trees):
+        def cmd(tree: Path) -> Path_:
+            argv = [str(parquet), "-q", "--json", str(work / "out.json"), "-g", *files]
+            return [sys.executable, "-c", REV_CHILD, str(tree), *argv], [*files, str(parquet)], tree_env(tree), tree
+
+        paths = {name: cmd(tree) for name, tree in trees.items()}
+        best_of(1, paths)  # the first run of each tree (a new worktree compiles its kernels)
+        best = best_of(args.repeat, paths)
+    print(f"kemp-score of {nf * PER_FILE:,} scenarios ({units:,} objects), {args.repeat} rounds interleaved; "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
+    print("| tree | best s | median s | range s |")
+    print("|---|---:|---:|---:|")
+    for name, rec in best.items():
+        walls = rec["walls_s"]
+        print(f"| {name} | {min(walls):.2f} | {statistics.median(walls):.2f} | {min(walls):.2f}-{max(walls):.2f} |")
+    if args.json:
+        args.json.write_text(json.dumps({"rev": args.rev, "scenarios": nf * PER_FILE,
+                                         "walls_s": {name: rec["walls_s"] for name, rec in best.items()}}, indent=2))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workdir", type=Path, default=ROOT / ".cache" / "bench_womd_score")
@@ -296,6 +345,8 @@ def main(argv: list[str] | None = None) -> int:
                                                                               OFFICIAL_VENV)))
     ap.add_argument("--repeat", type=int, default=2, help="runs per measurement; the fastest is kept")
     ap.add_argument("--json", type=Path, help="write all measurements here")
+    ap.add_argument("--rev", help="only kemp-score, of this checkout and of this git revision, interleaved, on the "
+                                  "first size")
     args = ap.parse_args(argv)
     sizes = sorted(int(s) for s in args.files.split(","))
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -303,7 +354,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: load average {os.getloadavg()[0]:.1f} before the start: other jobs share the CPUs, "
               f"timings will be noisy", flush=True)
     t_start = time.perf_counter()
-    generate(args.workdir, max(sizes), args.tracks, args.map_points)
+    generate(args.workdir, sizes[-1] if not args.rev else sizes[0], args.tracks, args.map_points)
+    if args.rev:
+        compare_rev(args, sizes[0])
+        return 0
     raw = sorted((args.workdir / "raw").glob("validation.tfrecord-*"))
     official_python = args.official_venv / "bin" / "python"
     have_official = official_python.exists()
@@ -316,26 +370,30 @@ def main(argv: list[str] | None = None) -> int:
         parquet, units = write_predictions(args.workdir, ns)
         row = {"files": nf, "scenarios": ns, "objects": units, "trajectories": units * MODES}
         row["read_only"] = read_only(args.repeat, files)
-        keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_rss_mb", "load_before", "runs")
-        rec = best_of(args.repeat, [sys.executable, "-c", LIBRARY_CHILD, str(parquet), *files],
-                      [*files, str(parquet)], "kemp library")
-        row["kemp_library"] = {**{k: rec[k] for k in keys}, **json.loads(rec["stdout"])}
+        keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_rss_mb", "load_before", "runs", "walls_s")
         out_json = args.workdir / "kemp.json"
-        rec = best_of(args.repeat, [kemp_score, str(parquet), "-q", "--json", str(out_json), "-g", *files],
-                      [*files, str(parquet)], "kemp-score")
-        row["kemp_cli"] = {k: rec[k] for k in keys}
+        inputs = [*files, str(parquet)]
+        paths: dict[str, Path_] = {
+            "kemp library": ([sys.executable, "-c", LIBRARY_CHILD, str(parquet), *files], inputs, None, None),
+            "kemp-score": ([kemp_score, str(parquet), "-q", "--json", str(out_json), "-g", *files], inputs, None,
+                           None)}
         fits = official_mb_per_scenario is None or official_mb_per_scenario * ns < 0.7 * mem_total_mb
         run_official = have_official and fits and (args.official_max_files is None or nf <= args.official_max_files)
+        out = args.workdir / "official.json"
         if run_official:
             sub = write_submission(args.workdir, parquet, ns)
-            rec = best_of(args.repeat, [kemp_score, str(sub), "-q", "-g", *files], [*files, str(sub)],
-                          "kemp-score on the submission")
-            row["kemp_cli_submission"] = {k: rec[k] for k in keys}
-            out = args.workdir / "official.json"
-            env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
-            rec = best_of(args.repeat, [str(official_python), str(ROOT / "tools/official_womd/score_official.py"),
-                                        "--submission", str(sub), "--output", str(out), *files],
-                          [*files, str(sub)], "official", env=env)
+            paths["kemp-score on the submission"] = ([kemp_score, str(sub), "-q", "-g", *files], [*files, str(sub)],
+                                                     None, None)
+            paths["official"] = ([str(official_python), str(ROOT / "tools/official_womd/score_official.py"),
+                                  "--submission", str(sub), "--output", str(out), *files], [*files, str(sub)],
+                                 {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}, None)
+        best = best_of(args.repeat, paths)
+        rec = best["kemp library"]
+        row["kemp_library"] = {**{k: rec[k] for k in keys}, **json.loads(rec["stdout"])}
+        row["kemp_cli"] = {k: best["kemp-score"][k] for k in keys}
+        if run_official:
+            row["kemp_cli_submission"] = {k: best["kemp-score on the submission"][k] for k in keys}
+            rec = best["official"]
             official = json.loads(out.read_text())
             row["official"] = {k: rec[k] for k in keys}
             row["official"]["phases_s"] = official["timings_s"]

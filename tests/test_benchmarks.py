@@ -130,3 +130,19 @@ def test_bench_womd_score_read_floor(tmp_path: Path) -> None:
     r = bench_womd_score.read_only(2, files)
     assert r["bytes"] == 8 << 20 and r["wall_s"] > 0
     assert r["gb_per_s"] == pytest.approx(r["bytes"] / r["wall_s"] / 1e9)
+
+
+@pytest.mark.slow  # generates a raw file, scores it 5 times, and a worktree compiles its kernels once
+def test_bench_womd_score_interleaved_and_against_a_revision(tmp_path: Path) -> None:
+    small = ["--workdir", str(tmp_path / "w"), "--files", "1", "--tracks", "10", "--map-points", "200",
+             "--repeat", "2"]
+    out = run_bench("bench_womd_score.py", *small, "--official-venv", str(tmp_path / "none"), "--json",
+                    str(tmp_path / "s.json"))
+    assert "| 294 | " in out and "official | not run: no official venv" in out
+    (row,) = json.loads((tmp_path / "s.json").read_text())["rows"]
+    for path in ("kemp_library", "kemp_cli"):
+        assert len(row[path]["walls_s"]) == 2 and row[path]["wall_s"] == min(row[path]["walls_s"])
+    out = run_bench("bench_womd_score.py", *small, "--rev", "HEAD", "--json", str(tmp_path / "r.json"))
+    assert "| this checkout |" in out and "| HEAD |" in out
+    walls = json.loads((tmp_path / "r.json").read_text())["walls_s"]
+    assert set(walls) == {"this checkout", "HEAD"} and all(len(w) == 2 for w in walls.values())
