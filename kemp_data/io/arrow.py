@@ -2,8 +2,8 @@
 
 pyarrow's `Array.to_numpy` (and `np.asarray` of an Arrow array), and `pa.array` of anything, import pandas the
 first time they run in a process where pandas is installed (to ask whether the input is a pandas object):
-0.23-0.34 s that no kemp command otherwise needs, more than kemp-score's main process spends reading 2,058
-scenarios' predictions, on the path every other step waits for (docs/benchmarks.md#scoring-kemp-score).
+~0.23 s that no kemp command otherwise needs, in kemp-score's main process on the path every other step
+waits for (docs/benchmarks.md, "No pandas").
 `to_numpy` reads a numeric or boolean array without nulls from its buffers instead, with the same values and
 dtype as ``Array.to_numpy(zero_copy_only=False)``: a read-only view for numbers (as pyarrow returns), a new
 array for booleans (bit-packed in Arrow). `from_numpy` builds numbers, booleans and strings from buffers the

@@ -251,8 +251,8 @@ def _run(
 
 def _aggregating_early(parts: Iterator[_Partial], config: MotionMetricsConfig) -> Iterator[_Partial]:
     """The parts as they come; the first one with units is also aggregated once, its result thrown away, so
-    that this process loads the aggregation's numba kernels (0.25-0.3 s from the cache, once per process)
-    while the workers are still decoding, instead of after the last part, when it is all that is left to do."""
+    that this process loads the aggregation's numba kernels (once per process) while the workers are still
+    decoding, instead of after the last part, when it is all that is left to do."""
     warmed = False
     for part in parts:
         if not warmed and part.parts:
