@@ -24,8 +24,10 @@ def _plain_dtype(t: pa.DataType) -> np.dtype | None:
     """The numpy dtype of a numeric or boolean Arrow type read from its buffers, else None."""
     if pa.types.is_boolean(t):
         return np.dtype(bool)
-    if (pa.types.is_integer(t) or pa.types.is_floating(t)) and not pa.types.is_float16(t):
-        return np.dtype(t.to_pandas_dtype())
+    if pa.types.is_integer(t):  # (not DataType.to_pandas_dtype: older pyarrows import pandas for it)
+        return np.dtype(f"{'i' if pa.types.is_signed_integer(t) else 'u'}{t.bit_width // 8}")
+    if pa.types.is_float32(t) or pa.types.is_float64(t):
+        return np.dtype(f"f{t.bit_width // 8}")
     return None
 
 

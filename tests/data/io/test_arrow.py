@@ -49,7 +49,7 @@ def test_numbers_are_read_only_views_as_pyarrow_gives_them() -> None:
 
 
 @pytest.mark.parametrize("arr", [pa.array([1, None, 3]), pa.array([True, None]), pa.array(["a", "b"]),
-                                 pa.array([1.0, None], pa.float16()) if hasattr(pa, "float16") else pa.array([1])])
+                                 pa.array(np.array([1.0, 2.5], np.float16))])
 def test_nulls_strings_and_the_rest_are_left_to_pyarrow(arr: pa.Array) -> None:
     np.testing.assert_array_equal(to_numpy(arr), arr.to_numpy(zero_copy_only=False))
 
