@@ -20,18 +20,15 @@ from __future__ import annotations
 
 import atexit
 import logging
-import os
-import sys
 from typing import Any
 
 import click
 
+from kemp_data.io.process import exit_now
+
 __all__ = ["FastExitCommand", "FastExitGroup"]
 
 _status: list[int] = []  # the exit status of a console script's command that has ended (armed), else empty
-
-BROKEN_STDOUT = 120  # what CPython exits with when it cannot flush stdout at exit
-
 
 def _exit_status(code: object) -> int:
     """The process exit status of SystemExit(code), as CPython computes it (it prints a non-int code first)."""
@@ -45,16 +42,8 @@ def _exit_status(code: object) -> int:
 def _leave() -> None:
     if not _status:
         return
-    status = _status[0]
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            if stream is not None:
-                stream.flush()
-        except (OSError, ValueError):  # a closed pipe (`kemp-score ... | head`), a closed stream
-            if stream is sys.stdout and status == 0:
-                status = BROKEN_STDOUT
     logging.shutdown()
-    os._exit(status)
+    exit_now(_status[0])
 
 
 atexit.register(_leave)

@@ -9,10 +9,8 @@ paths with `expand_sources` and builds its own source type.
 from __future__ import annotations
 
 import atexit
-import contextlib
 import importlib
 import os
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal, Protocol, TypeVar
@@ -22,6 +20,7 @@ import numba
 from kemp_data.io.fs import folder_files
 from kemp_data.io.memory import keep_freed_memory
 from kemp_data.io.pool import WorkerProcesses, start_context
+from kemp_data.io.process import exit_now
 from kemp_metrics.errors import GroundTruthError
 
 __all__ = ["MANIFEST", "default_workers", "expand_sources", "worker_processes"]
@@ -81,10 +80,7 @@ def _exit_now() -> None:
     """A worker's last step once the pool is closed (its results are already sent): flush its output and end
     the process without the interpreter's teardown of numba, LLVM and Arrow, which the caller closing the
     pool would wait for (docs/benchmarks.md#scoring-kemp-score)."""
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            stream.flush()
-    os._exit(0)
+    exit_now(0)
 
 
 def _init_worker(preload: Sequence[str]) -> None:

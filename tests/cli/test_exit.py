@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from kemp_cli._exit import BROKEN_STDOUT, FastExitCommand, FastExitGroup
+from kemp_cli._exit import FastExitCommand, FastExitGroup
 from kemp_cli.shards import main as shards_main
+from kemp_data.io.process import BROKEN_STDOUT
 from tests._support.paths import WOMD_FIXTURES_DIR
 
 # An object whose finalizer runs only in the interpreter's teardown: what the fast exit skips.
