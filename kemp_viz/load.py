@@ -24,6 +24,7 @@ import numpy as np
 from kemp_data.av1 import CityMaps, read_av1_file
 from kemp_data.av2 import read_av2_scenario
 from kemp_data.io.fs import folder_files
+from kemp_data.io.patterns import AV1_PATTERNS, AV2_PATTERNS, WOMD_PATTERNS
 from kemp_data.shards.folder import scenario_ids
 from kemp_data.shards.manifest import read_manifest, verify_file
 from kemp_data.shards.reader import iter_batches
@@ -33,8 +34,6 @@ from kemp_viz import VizError
 from kemp_viz.scene_view import SceneView, map_from_samples, view_from_scene
 
 SOURCE_KINDS = ("shards", "womd", "av1", "av2")
-WOMD_PATTERNS = ("*.tfrecord", "*.tfrecord-*")
-AV2_PATTERNS = ("scenario_*.parquet", "*/scenario_*.parquet")
 _SAMPLE_COLUMNS = ["scenario_id", "track_id", "origin_x", "origin_y", "origin_heading", "map_xy", "map_valid",
                    "map_type", "map_feature_id"]
 
@@ -54,7 +53,7 @@ def detect_source(source: str | os.PathLike[str]) -> str:
             return "shards"
         if folder_files(path, AV2_PATTERNS):
             return "av2"
-        if folder_files(path, ("*.csv",)):
+        if folder_files(path, AV1_PATTERNS):
             return "av1"
         if folder_files(path, WOMD_PATTERNS):
             return "womd"
@@ -76,7 +75,7 @@ def _iter_womd(path: Path) -> Iterator[SceneView]:
 
 def _iter_av1(path: Path, map_dir: str | os.PathLike[str] | None, wanted: set[str] | None) -> Iterator[SceneView]:
     maps = CityMaps(map_dir) if map_dir is not None else None
-    files = folder_files(path, ("*.csv",)) if path.is_dir() else [path]
+    files = folder_files(path, AV1_PATTERNS) if path.is_dir() else [path]
     if wanted is not None and path.is_dir():  # a sequence's file is named after its id: read only those
         named = [f for f in files if f.stem in wanted]
         files = named if len(named) == len(wanted) else files

@@ -10,10 +10,11 @@ from pathlib import Path
 from kemp_data.av1.adapter import Av1FormatError, TargetMode, parse_sequence_csv, scene_from_sequence
 from kemp_data.av1.vector_map import VectorMap, VectorMapError, find_city_map, read_vector_map
 from kemp_data.io.fs import InputPath
+from kemp_data.io.patterns import AV1_PATTERNS
 from kemp_data.io.stats import ReadStats, Span
 from kemp_data.scene import Scene
 
-PATTERNS = ("*.csv",)
+PATTERNS = AV1_PATTERNS
 DEFAULT_PER_SHARD = 1000
 
 

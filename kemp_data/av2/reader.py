@@ -9,11 +9,12 @@ from pathlib import Path
 from kemp_data.av2.adapter import Av2FormatError, TargetMode, parse_scenario_parquet, scene_from_scenario
 from kemp_data.av2.map_json import Av2MapError, find_map_json, read_map_json
 from kemp_data.io.fs import InputPath
+from kemp_data.io.patterns import AV2_PATTERNS
 from kemp_data.io.stats import ReadStats, Span
 from kemp_data.scene import Scene
 
 # A scenario folder holds its parquet; a split folder holds scenario folders.
-PATTERNS = ("scenario_*.parquet", "*/scenario_*.parquet")
+PATTERNS = AV2_PATTERNS
 DEFAULT_PER_SHARD = 1000
 
 

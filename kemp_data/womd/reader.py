@@ -8,13 +8,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kemp_data.io.fs import InputPath, input_size
+from kemp_data.io.patterns import WOMD_PATTERNS
 from kemp_data.io.stats import ReadStats
 from kemp_data.io.tfrecord import Span, index_tfrecord, split_spans
 from kemp_data.scene import Scene
 from kemp_data.womd.adapter import Decoder, read_womd_file
 
-# Files of a folder that are taken as WOMD input: `*.tfrecord` and the release's `*.tfrecord-00000-of-00150`.
-PATTERNS = ("*.tfrecord", "*.tfrecord-*")
+# Files of a folder that are taken as WOMD input (kemp_data.io.patterns).
+PATTERNS = WOMD_PATTERNS
 
 
 @dataclass(frozen=True)
