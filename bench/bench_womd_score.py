@@ -17,8 +17,10 @@ just before so that every path starts with them in the page cache:
   - kemp CLI on the submission (the same input files as the official path);
   - official: tools/official_womd/score_official.py in the official venv (tf.data + official protos + the
     op, one global op call), only up to the size whose projected peak memory fits in this machine.
-Peak RSS: the largest process of the tree (wait4) and the sampled sum over the tree (kemp's decode
-workers included); CPU: user + system time of the whole tree. Each measurement is the fastest of
+Peak RSS: the largest process of the tree (wait4 and the samples) and the sampled sum over the tree (kemp's
+decode workers and their fork server included); CPU: user + system time of the whole tree (this process is
+the tree's subreaper on Linux, so descendants the command leaves to exit after it, such as the fork server
+and, through it, the workers, are waited for and counted too). Each measurement is the fastest of
 --repeat runs, the paths interleaved round by round (this host's speed drifts within minutes). The kemp and
 official numbers are compared (max |difference| per metric).
 
@@ -29,9 +31,12 @@ worktree), each tree's own code, interleaved: the best, median and range of --re
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import json
 import os
 import platform
+import resource
 import shutil
 import statistics
 import subprocess
@@ -169,8 +174,30 @@ def write_submission(workdir: Path, parquet: Path, num_scenarios: int) -> Path:
 # ------------------------------------------------------------------------------------------------
 # Measuring a process
 # ------------------------------------------------------------------------------------------------
-def _tree_rss_mb(pid: int) -> float:
-    total, stack = 0, [pid]
+SUBREAPER = {"on": False}
+
+
+def become_subreaper() -> bool:
+    """Linux: orphaned descendants of the commands are re-parented to this process (PR_SET_CHILD_SUBREAPER), so
+    that `run_measured` waits for them and counts their CPU time (main calls it once)."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        SUBREAPER["on"] = libc.prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+    return SUBREAPER["on"]
+
+
+def _reap_orphans() -> None:
+    """Wait for every descendant re-parented to this process (a command's fork server exits once it is gone)."""
+    while True:
+        try:
+            os.waitpid(-1, 0)
+        except ChildProcessError:
+            return
+
+
+def _tree_rss_mb(pid: int) -> tuple[float, float]:
+    """(the summed RSS of the tree under pid, its largest process's), MB."""
+    total, largest, stack = 0, 0, [pid]
     while stack:
         p = stack.pop()
         try:
@@ -178,26 +205,29 @@ def _tree_rss_mb(pid: int) -> float:
                 for line in f:
                     if line.startswith("VmRSS:"):
                         total += int(line.split()[1])
+                        largest = max(largest, int(line.split()[1]))
                         break
             for task in os.listdir(f"/proc/{p}/task"):
                 with open(f"/proc/{p}/task/{task}/children") as f:
                     stack.extend(int(c) for c in f.read().split())
         except (FileNotFoundError, ProcessLookupError, PermissionError):
             continue
-    return total / 1024
+    return total / 1024, largest / 1024
 
 
 def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 1800, cwd: Path | None = None) -> dict:
     """Run cmd: wall seconds, the exact peak RSS of the largest process of its tree (wait4), and the peak of
     the summed RSS of the tree sampled every 50 ms (kemp's decode workers run beside the main process)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True, cwd=cwd)
-    peak = {"tree": 0.0}
+    peak = {"tree": 0.0, "largest": 0.0}
     done = threading.Event()
 
     def sample() -> None:
         while not done.wait(0.05):
-            peak["tree"] = max(peak["tree"], _tree_rss_mb(proc.pid))
+            tree, largest = _tree_rss_mb(proc.pid)
+            peak["tree"], peak["largest"] = max(peak["tree"], tree), max(peak["largest"], largest)
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -230,9 +260,16 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
     for r in readers:
         r.join()
     sampler.join()
-    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "returncode": proc.returncode,
+    if SUBREAPER["on"]:
+        _reap_orphans()
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    else:
+        cpu = usage.ru_utime + usage.ru_stime
+    peak_mb = max(usage.ru_maxrss / 1024, peak["largest"])
+    return {"wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode,
             "stdout": "".join(chunks["out"]), "stderr": "".join(chunks["err"])[-4000:],
-            "peak_rss_mb": usage.ru_maxrss / 1024, "tree_rss_mb": max(peak["tree"], usage.ru_maxrss / 1024),
+            "peak_rss_mb": peak_mb, "tree_rss_mb": max(peak["tree"], peak_mb),
             "load_before": os.getloadavg()[0]}
 
 
@@ -348,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rev", help="only kemp-score, of this checkout and of this git revision, interleaved, on the "
                                   "first size")
     args = ap.parse_args(argv)
+    become_subreaper()  # the CPU time of every process a command starts, its fork server's workers included
     sizes = sorted(int(s) for s in args.files.split(","))
     args.workdir.mkdir(parents=True, exist_ok=True)
     if os.getloadavg()[0] > 0.5:

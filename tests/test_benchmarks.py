@@ -132,6 +132,28 @@ def test_bench_womd_score_read_floor(tmp_path: Path) -> None:
     assert r["gb_per_s"] == pytest.approx(r["bytes"] / r["wall_s"] / 1e9)
 
 
+ORPHAN = """
+import os, sys, time
+if os.fork() == 0:  # a child that outlives its parent (as a fork server and its workers may), busy for 0.4 s
+    end = time.process_time() + 0.4
+    while time.process_time() < end:
+        pass
+    os._exit(0)
+os._exit(0)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_CHILD_SUBREAPER is Linux's")
+def test_bench_womd_score_counts_the_cpu_of_processes_that_outlive_the_command() -> None:
+    """kemp-score's workers are the children of a fork server that exits after kemp-score: the measured CPU
+    time still includes theirs (the bench is the subreaper of what its commands leave behind)."""
+    probe = (f"import sys; sys.path.insert(0, {str(REPO_ROOT / 'bench')!r}); import bench_womd_score as b; "
+             f"b.become_subreaper(); print(b.run_measured([sys.executable, '-c', {ORPHAN!r}])['cpu_s'])")
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert float(proc.stdout) >= 0.4
+
+
 @pytest.mark.slow  # generates a raw file, scores it 5 times, and a worktree compiles its kernels once
 def test_bench_womd_score_interleaved_and_against_a_revision(tmp_path: Path) -> None:
     small = ["--workdir", str(tmp_path / "w"), "--files", "1", "--tracks", "10", "--map-points", "200",
