@@ -135,9 +135,10 @@ if sys.argv[1] == "preprocess":
     from kemp_data.conversion import convert_womd
     convert_womd(sorted(Path(sys.argv[3]).iterdir()), work / "shards")
 else:
-    from kemp_cli._warm import TASKS, _synthetic_payload
+    from kemp_cli._warm import TASKS
     from kemp_data.womd import decode_scenario
-    decode_scenario(_synthetic_payload(1), "numba", tracks_only=True)
+    from kemp_data.womd.synthetic import warm_up_payload
+    decode_scenario(warm_up_payload(1), "numba", tracks_only=True)
     TASKS["score"](work)
 print(json.dumps({"total_s": time.perf_counter() - t, "compiles": records}))
 """

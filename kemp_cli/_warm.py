@@ -27,47 +27,24 @@ __all__ = ["ENV_SWITCH", "TASKS", "compile_ahead", "is_cold"]
 ENV_SWITCH = "KEMP_COMPILE_AHEAD"  # "0": no helper process (the command compiles everything itself)
 
 
-def _synthetic_payload(num_to_predict: int) -> bytes:
-    from kemp_data.womd.synthetic import make_scenario
-
-    return make_scenario(0, num_tracks=12, num_map_points=400, num_to_predict=num_to_predict).SerializeToString()
-
-
 def _warm_conversion(work: Path) -> None:
     """What kemp-preprocess womd runs after decoding: the Scene checks, vectorizing (both map layouts), the
     shards."""
     from kemp_data.conversion import ConversionOptions, convert_womd
     from kemp_data.io.tfrecord import write_tfrecord
+    from kemp_data.womd.synthetic import warm_up_payload
 
     raw = work / "warm-up.tfrecord"
-    write_tfrecord(raw, [_synthetic_payload(2)], overwrite=True)
+    write_tfrecord(raw, [warm_up_payload(2)], overwrite=True)
     convert_womd([raw], work / "shards", decoder="protobuf")
     convert_womd([raw], work / "shards-table", options=ConversionOptions(map_layout="table"), decoder="protobuf")
 
 
 def _warm_scoring(work: Path) -> None:
     """What kemp-score runs after decoding: the Scene checks, the tracks, matching, the metrics."""
-    import numpy as np
+    from kemp_metrics.score.warmup import warm_scoring
 
-    from kemp_data.shards.tracks import ScenarioTracks
-    from kemp_data.womd import decode_scenario
-    from kemp_metrics.io.womd.predictions import PredictionSet
-    from kemp_metrics.score.womd import match_scenario, to_metric_inputs
-    from kemp_metrics.womd import MotionMetricsConfig, aggregate_units, evaluate_units
-
-    tracks = ScenarioTracks.from_scene(decode_scenario(_synthetic_payload(2), "protobuf", tracks_only=True))
-    rows = tracks.tracks_to_predict
-    future = tracks.states[rows][:, 15::5, :2].astype(np.float32)  # (U, 16, 2): a perfect prediction
-    units, modes = len(rows), 6
-    preds = PredictionSet(
-        source="warm-up", kind="marginal", scenario_ids=(tracks.scenario_id,),
-        unit_scenario=np.zeros(units, np.int64), track_id=tracks.track_id[rows].astype(np.int64)[:, None],
-        trajectories=np.repeat(future[:, None, None], modes, axis=1), scores=np.ones((units, modes), np.float32),
-        num_modes=np.full(units, modes, np.int64))
-    config = MotionMetricsConfig()
-    match, _ = match_scenario(preds, 0, tracks)
-    gt, predictions, _ = to_metric_inputs(preds, [match], config.num_track_steps)
-    aggregate_units(evaluate_units(gt, predictions, config), config)
+    warm_scoring("protobuf", evaluate=True)
 
 
 TASKS: dict[str, Callable[[Path], None]] = {"preprocess": _warm_conversion, "score": _warm_scoring}

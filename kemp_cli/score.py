@@ -67,15 +67,19 @@ def main(predictions: Path, more_ground_truth: tuple[Path, ...], ground_truth: t
       kemp-score av1_preds.parquet --dataset av1 -g av1/val/data --map-dir map_files
       kemp-score challenge_submission.parquet --dataset av2 -g av2/val --task multi
     """
+    from kemp_metrics.score.workers import start_early
+
+    paths = [*ground_truth, *more_ground_truth]
+    if dataset in (None, "womd"):  # first thing: the decode workers' fork server gets ready meanwhile
+        start_early(paths, workers)
     from kemp_cli._warm import compile_ahead
-    from kemp_metrics.io.womd.ground_truth import raw_files, resolve_ground_truth
+    from kemp_metrics.io.womd.sources import raw_files, resolve_ground_truth
     from kemp_metrics.score.report import format_table
     from kemp_metrics.score.womd import score_womd
     from kemp_metrics.womd import MotionMetricsConfig
     from kemp_viz import require_matplotlib
     from kemp_viz.pr_curves import plot_pr_curves
 
-    paths = [*ground_truth, *more_ground_truth]
     output = Output(quiet, json_path)
     bar = show_progress(progress, quiet)
     if not paths:

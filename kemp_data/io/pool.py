@@ -3,7 +3,8 @@
 A `concurrent.futures.ProcessPoolExecutor` with what both need on top: a start method that does not inherit
 the caller's threads (``forkserver`` where the platform has it, else ``spawn``: the caller may already run
 numba's, Arrow's or a progress bar's threads, which ``fork`` would copy mid-flight), modules preloaded by the
-fork server so each worker starts warm, every worker started at once (``warm``: the processes start while
+fork server so each worker starts warm (`start_server` starts the server early, so that it imports them
+while the caller does its own start-up), every worker started at once (``warm``: the processes start while
 the caller does other work), and `terminate` to stop the workers of an aborted run without waiting for their
 tasks. Each worker reports its process id when it starts, so terminating needs no private attribute of the
 executor.
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import multiprocessing.forkserver
 import os
 import queue
 import signal
@@ -20,7 +22,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Literal
 
-__all__ = ["WorkerProcesses", "start_context"]
+__all__ = ["WorkerProcesses", "start_context", "start_server"]
 
 StartMethod = Literal["forkserver", "spawn"]
 
@@ -34,6 +36,15 @@ def start_context(start: StartMethod = "forkserver", preload: Sequence[str] = ()
     if method == "forkserver" and preload:
         ctx.set_forkserver_preload(list(preload))
     return ctx
+
+
+def start_server(context: Any) -> None:
+    """Start the fork server of a ``forkserver`` context now (a no-op for ``spawn``), without waiting for it:
+    it imports its preloads meanwhile, and a pool made later forks its workers from it at once (making that
+    pool waits for the server's preloads). A process has one fork server: its preloads are those set when it
+    first starts (`start_context`)."""
+    if context.get_start_method() == "forkserver":
+        multiprocessing.forkserver.ensure_running()
 
 
 def _noop() -> None:

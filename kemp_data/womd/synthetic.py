@@ -185,3 +185,9 @@ def write_synthetic_file(path: Any, seeds: list[int], **kwargs: Any) -> int:
     """Write one TFRecord file with a synthetic scenario per seed. Returns the bytes written."""
     write_tfrecord(path, (make_scenario(s, **kwargs).SerializeToString() for s in seeds), overwrite=True)
     return Path(path).stat().st_size
+
+
+def warm_up_payload(num_to_predict: int = 2) -> bytes:
+    """One tiny serialized Scenario (12 tracks, ~400 map points): what the warm-ups run kemp's kernels on
+    (kemp-preprocess's and kemp-score's compile-ahead helper, kemp-score's decode workers' fork server)."""
+    return make_scenario(0, num_tracks=12, num_map_points=400, num_to_predict=num_to_predict).SerializeToString()

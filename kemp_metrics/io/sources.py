@@ -1,29 +1,23 @@
-"""Ground-truth paths → sources, and the worker processes that read raw files: shared by WOMD and Argoverse.
+"""Ground-truth paths → sources, and how many worker processes read the raw files: shared by WOMD and Argoverse.
 
 A ground-truth path is a shard folder written by ``kemp-preprocess`` (it has a ``manifest.json``, or is that
 file), a raw file of the dataset, or a folder of raw files (those matching the dataset's patterns). Each
 dataset's reader (`kemp_metrics.io.womd.ground_truth`, `kemp_metrics.io.argoverse.ground_truth`) expands its
-paths with `expand_sources` and builds its own source type.
+paths with `expand_sources` and builds its own source type. Only the file system is read here (no numba, no
+Arrow), so a command can resolve its inputs first thing; the worker processes are `kemp_metrics.io.workers`.
 """
 
 from __future__ import annotations
 
-import atexit
-import importlib
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal, Protocol, TypeVar
 
-import numba
-
 from kemp_data.io.fs import folder_files
-from kemp_data.io.memory import keep_freed_memory
-from kemp_data.io.pool import WorkerProcesses, start_context
-from kemp_data.io.process import exit_now
 from kemp_metrics.errors import GroundTruthError
 
-__all__ = ["MANIFEST", "default_workers", "expand_sources", "worker_processes"]
+__all__ = ["MANIFEST", "decode_workers", "default_workers", "expand_sources"]
 
 MANIFEST = "manifest.json"
 
@@ -76,24 +70,8 @@ def default_workers(raw_files: Sequence[Path]) -> int:
     return max(1, min(os.cpu_count() or 1, len(raw_files)))
 
 
-def _exit_now() -> None:
-    """A worker's last step once the pool is closed (its results are already sent): flush its output and end
-    the process without the interpreter's teardown of numba, LLVM and Arrow, which the caller closing the
-    pool would wait for (docs/benchmarks.md#scoring-kemp-score)."""
-    exit_now(0)
-
-
-def _init_worker(preload: Sequence[str]) -> None:
-    numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
-    keep_freed_memory()  # a kemp worker process: malloc keeps its freed blocks (kemp_data.io.memory)
-    for name in preload:  # what every task needs, imported while the caller is still busy
-        importlib.import_module(name)
-    atexit.register(_exit_now)  # registered last, so it runs first at exit
-
-
-def worker_processes(workers: int, preload: Sequence[str] = ()) -> WorkerProcesses:
-    """Worker processes for raw files, all started at once (``spawn``: this process may already run numba's
-    and Arrow's thread pools). Create them early: they start (interpreter, imports) while the caller does
-    other work. A script that uses them needs the usual ``if __name__ == "__main__":`` guard."""
-    return WorkerProcesses(workers, context=start_context("spawn"), initializer=_init_worker,
-                           initargs=(tuple(preload),), warm=True)
+def decode_workers(raw_files: Sequence[Path], workers: int | None) -> int:
+    """How many worker processes read `raw_files`: ``workers`` (None: `default_workers`), at most one per file;
+    1 means none (the caller reads them itself), as for a single file."""
+    n = default_workers(raw_files) if workers is None else max(1, int(workers))
+    return min(n, len(raw_files)) if len(raw_files) > 1 else 1

@@ -23,10 +23,11 @@ import numpy as np
 from kemp_data.io.pool import WorkerProcesses
 from kemp_data.shards.tracks import ScenarioTracks
 from kemp_metrics.errors import MAX_LISTED, GroundTruthError, PredictionError, listed
-from kemp_metrics.io.sources import default_workers
+from kemp_metrics.io.sources import decode_workers
 from kemp_metrics.io.womd.ground_truth import map_ground_truth, raw_files, resolve_ground_truth, womd_workers
 from kemp_metrics.io.womd.predictions import PredictionSet, read_predictions
 from kemp_metrics.score.missing import MissingReport
+from kemp_metrics.score.workers import PRELOAD, start_server_now
 from kemp_metrics.womd import (
     GroundTruth,
     MotionMetricsConfig,
@@ -222,20 +223,21 @@ def _run(
     scenarios. Returns the predictions, what is missing, the number of ground-truth scenarios and the merged
     partial results (the caller decides whether missing is an error).
 
-    With worker processes, they are started first, so their start-up overlaps reading the predictions,
-    which then reach them as memory-mapped files (`_SharedPredictions`).
+    With worker processes, their fork server is started first (kemp-score starts it earlier still:
+    `kemp_metrics.score.workers`), so that it gets ready while the predictions are read; the workers forked
+    from it then get the predictions as memory-mapped files (`_SharedPredictions`).
     """
     if isinstance(ground_truth, str | os.PathLike):
         ground_truth = [ground_truth]
-    sources_in = resolve_ground_truth(ground_truth)
-    n_raw = sum(s.kind == "womd-tfrecord" for s in sources_in)
-    n_workers = default_workers(raw_files(sources_in)) if workers is None else max(1, int(workers))
+    n_workers = decode_workers(raw_files(resolve_ground_truth(ground_truth)), workers)
+    if n_workers > 1:
+        start_server_now()
     with contextlib.ExitStack() as stack:
-        pool: WorkerProcesses | None = None
-        if n_workers > 1 and n_raw > 1:
-            folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="kemp-score-"))
-            pool = stack.enter_context(womd_workers(min(n_workers, n_raw)))  # closed before the folder goes
         preds = predictions if isinstance(predictions, PredictionSet) else read_predictions(predictions)
+        pool: WorkerProcesses | None = None
+        if n_workers > 1:
+            folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="kemp-score-"))
+            pool = stack.enter_context(womd_workers(n_workers, PRELOAD))  # closed before the folder goes
         wanted: Collection[str] | Container[str]
         if pool is None:
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios), preds.scenario_ids

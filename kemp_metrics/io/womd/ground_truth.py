@@ -20,14 +20,16 @@ from collections import deque
 from collections.abc import Callable, Collection, Container, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 from kemp_data.io.pool import WorkerProcesses
 from kemp_data.shards.reader import ShardError
 from kemp_data.shards.tracks import ScenarioTracks, iter_scenario_tracks
-from kemp_data.womd import PATTERNS, read_womd_file
+from kemp_data.womd import read_womd_file
 from kemp_metrics.errors import GroundTruthError
-from kemp_metrics.io.sources import default_workers, expand_sources, worker_processes
+from kemp_metrics.io.sources import decode_workers
+from kemp_metrics.io.womd.sources import GroundTruthSource, raw_files, resolve_ground_truth
+from kemp_metrics.io.workers import worker_processes
 
 T = TypeVar("T")
 
@@ -42,18 +44,8 @@ __all__ = [
     "womd_workers",
 ]
 
-RAW_PATTERNS = PATTERNS  # raw input files taken from a folder: the same as kemp-preprocess
-RAW_KIND: Literal["womd-tfrecord"] = "womd-tfrecord"  # GroundTruthSource.kind of a raw file
-# What every worker task needs, imported when the worker starts.
+# What every worker task needs, imported once by the workers' fork server.
 WORKER_PRELOAD = ("kemp_data.shards.tracks", "kemp_data.womd", "kemp_metrics.womd.metrics")
-
-
-@dataclass(frozen=True)
-class GroundTruthSource:
-    """One resolved input: a shard folder or a raw WOMD TFRecord file."""
-
-    path: Path
-    kind: Literal["shards", "womd-tfrecord"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,16 +55,6 @@ class GroundTruthItem:
     scenario_id: str
     source: str  # the file or shard folder it came from (for messages)
     tracks: ScenarioTracks | None
-
-
-def resolve_ground_truth(paths: Sequence[str | os.PathLike[str]]) -> list[GroundTruthSource]:
-    """Expand the given paths (shard folders, raw folders, raw files) into sources, in the given order."""
-    return expand_sources(paths, patterns=RAW_PATTERNS, what=f"WOMD TFRecord files ({', '.join(RAW_PATTERNS)})",
-                          raw_kind=RAW_KIND, make=GroundTruthSource)
-
-
-def raw_files(sources: Sequence[GroundTruthSource]) -> list[Path]:
-    return [s.path for s in sources if s.kind == "womd-tfrecord"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -113,9 +95,10 @@ def _work(consume: Callable, wanted: Container[str] | None, path: str):
     return consume(_checked(_iter_womd_file(path, wanted)))
 
 
-def womd_workers(workers: int) -> WorkerProcesses:
-    """Worker processes for raw WOMD files (`kemp_metrics.io.sources.worker_processes`), started at once."""
-    return worker_processes(workers, WORKER_PRELOAD)
+def womd_workers(workers: int, preload: Sequence[str] = WORKER_PRELOAD) -> WorkerProcesses:
+    """Worker processes for raw WOMD files (`kemp_metrics.io.workers.worker_processes`), started at once;
+    ``preload``: the modules their fork server imports (a consumer's own, such as kemp-score's, added)."""
+    return worker_processes(workers, preload)
 
 
 def _wanted(scenario_ids: Collection[str] | Container[str] | None) -> Container[str] | None:
@@ -143,11 +126,10 @@ def map_ground_truth(
     """
     sources = resolve_ground_truth(paths)
     wanted = _wanted(scenario_ids)
-    n_raw = sum(s.kind == "womd-tfrecord" for s in sources)
     if pool is None:
-        n_workers = default_workers(raw_files(sources)) if workers is None else max(1, int(workers))
-        if n_workers > 1 and n_raw > 1:
-            with womd_workers(min(n_workers, n_raw)) as own:
+        n_workers = decode_workers(raw_files(sources), workers)
+        if n_workers > 1:
+            with womd_workers(n_workers) as own:
                 yield from map_ground_truth(paths, consume, scenario_ids=wanted, pool=own)
             return
         for src in sources:
@@ -189,7 +171,7 @@ def iter_ground_truth(
         files are decoded ahead in workers, see `map_ground_truth`).
     """
     sources = resolve_ground_truth(paths)
-    n_workers = default_workers(raw_files(sources)) if workers is None else max(1, int(workers))
+    n_workers = decode_workers(raw_files(sources), workers)
     if n_workers <= 1:
         wanted = frozenset(scenario_ids) if scenario_ids is not None else None
         for src in sources:

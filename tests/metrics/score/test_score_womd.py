@@ -188,7 +188,7 @@ def test_raw_files_and_a_shard_folder_mixed_with_worker_processes(synthetic_raw,
 
 WORKER_OUTPUT = """
 import multiprocessing
-from kemp_metrics.io.sources import worker_processes
+from kemp_metrics.io.workers import worker_processes
 
 if __name__ == "__main__":
     with worker_processes(2) as pool:
@@ -215,7 +215,7 @@ def test_worker_processes_end_without_teardown_but_keep_their_output(tmp_path):
 EXIT_NOW = """
 import atexit, sys
 atexit.register(lambda: open(sys.argv[1], "w").write("teardown ran"))
-from kemp_metrics.io.sources import _init_worker
+from kemp_metrics.io.workers import _init_worker
 _init_worker(())
 print("printed, not flushed")
 """
