@@ -17,8 +17,9 @@ just before so that every path starts with them in the page cache:
   - kemp CLI on the submission (the same input files as the official path);
   - official: tools/official_womd/score_official.py in the official venv (tf.data + official protos + the
     op, one global op call), only up to the size whose projected peak memory fits in this machine.
-Peak RSS: the largest process of the tree (wait4 and the samples) and the sampled sum over the tree (kemp's
-decode workers and their fork server included); CPU: user + system time of the whole tree (this process is
+Peak memory: the RSS of the largest process of the tree (wait4 and the samples) and the sampled sum of the
+tree's PSS (kemp's decode workers and their fork server included; PSS, so that the pages the workers share
+with the fork server they were forked from count once); CPU: user + system time of the whole tree (this process is
 the tree's subreaper on Linux, so descendants the command leaves to exit after it, such as the fork server
 and, through it, the workers, are waited for and counted too). Each measurement is the fastest of
 --repeat runs, the paths interleaved round by round (this host's speed drifts within minutes). The kemp and
@@ -195,18 +196,23 @@ def _reap_orphans() -> None:
             return
 
 
-def _tree_rss_mb(pid: int) -> tuple[float, float]:
-    """(the summed RSS of the tree under pid, its largest process's), MB."""
+def _kb(path: str, field: str) -> int:
+    with open(path) as f:
+        for line in f:
+            if line.startswith(field):
+                return int(line.split()[1])
+    return 0
+
+
+def _tree_memory_mb(pid: int) -> tuple[float, float]:
+    """(the memory of the tree under pid: its processes' summed PSS, so that the pages a fork server shares
+    with its workers count once; its largest process's RSS), MB."""
     total, largest, stack = 0, 0, [pid]
     while stack:
         p = stack.pop()
         try:
-            with open(f"/proc/{p}/status") as f:
-                for line in f:
-                    if line.startswith("VmRSS:"):
-                        total += int(line.split()[1])
-                        largest = max(largest, int(line.split()[1]))
-                        break
+            largest = max(largest, _kb(f"/proc/{p}/status", "VmRSS:"))
+            total += _kb(f"/proc/{p}/smaps_rollup", "Pss:")
             for task in os.listdir(f"/proc/{p}/task"):
                 with open(f"/proc/{p}/task/{task}/children") as f:
                     stack.extend(int(c) for c in f.read().split())
@@ -217,7 +223,7 @@ def _tree_rss_mb(pid: int) -> tuple[float, float]:
 
 def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 1800, cwd: Path | None = None) -> dict:
     """Run cmd: wall seconds, the exact peak RSS of the largest process of its tree (wait4), and the peak of
-    the summed RSS of the tree sampled every 50 ms (kemp's decode workers run beside the main process)."""
+    the summed PSS of the tree sampled every 50 ms (kemp's decode workers run beside the main process)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True, cwd=cwd)
@@ -226,7 +232,7 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
 
     def sample() -> None:
         while not done.wait(0.05):
-            tree, largest = _tree_rss_mb(proc.pid)
+            tree, largest = _tree_memory_mb(proc.pid)
             peak["tree"], peak["largest"] = max(peak["tree"], tree), max(peak["largest"], largest)
 
     sampler = threading.Thread(target=sample, daemon=True)
@@ -269,7 +275,7 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
     peak_mb = max(usage.ru_maxrss / 1024, peak["largest"])
     return {"wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode,
             "stdout": "".join(chunks["out"]), "stderr": "".join(chunks["err"])[-4000:],
-            "peak_rss_mb": peak_mb, "tree_rss_mb": max(peak["tree"], peak_mb),
+            "peak_rss_mb": peak_mb, "tree_pss_mb": max(peak["tree"], peak_mb),
             "load_before": os.getloadavg()[0]}
 
 
@@ -289,7 +295,7 @@ def best_of(repeat: int, paths: dict[str, Path_]) -> dict[str, dict]:
     for name, rs in runs.items():
         best = dict(min(rs, key=lambda r: r["wall_s"]))
         best["peak_rss_mb"] = max(r["peak_rss_mb"] for r in rs)
-        best["tree_rss_mb"] = max(r["tree_rss_mb"] for r in rs)
+        best["tree_pss_mb"] = max(r["tree_pss_mb"] for r in rs)
         best["runs"] = len(rs)
         best["walls_s"] = [r["wall_s"] for r in rs]
         out[name] = best
@@ -408,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         parquet, units = write_predictions(args.workdir, ns)
         row = {"files": nf, "scenarios": ns, "objects": units, "trajectories": units * MODES}
         row["read_only"] = read_only(args.repeat, files)
-        keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_rss_mb", "load_before", "runs", "walls_s")
+        keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_pss_mb", "load_before", "runs", "walls_s")
         out_json = args.workdir / "kemp.json"
         inputs = [*files, str(parquet)]
         paths: dict[str, Path_] = {
@@ -475,7 +481,7 @@ def machine() -> dict:
 def _row_line(row: dict) -> str:
     lib, cli = row["kemp_library"], row["kemp_cli"]
     s = (f"{row['scenarios']:>6} scenarios {row['objects']:>7} objects: kemp library {lib['wall_s']:.1f} s "
-         f"({lib['tree_rss_mb']:.0f} MB), kemp-score {cli['wall_s']:.1f} s ({cli['tree_rss_mb']:.0f} MB)")
+         f"({lib['tree_pss_mb']:.0f} MB), kemp-score {cli['wall_s']:.1f} s ({cli['tree_pss_mb']:.0f} MB)")
     if row["official"]:
         o = row["official"]
         s += (f", official {o['wall_s']:.1f} s ({o['peak_rss_mb']:.0f} MB) -> x{row['speedup_cli']:.1f}; "
@@ -487,14 +493,14 @@ def _row_line(row: dict) -> str:
 
 def format_table(rows: list[dict]) -> str:
     head = ("| scenarios | objects | path | wall (s) | CPU (s) | peak RSS, largest process (MB) "
-            "| peak RSS, all processes (MB) | speed-up vs official (wall) |")
+            "| peak memory, all processes (MB, PSS) | speed-up vs official (wall) |")
     lines = [head, "|" + "---|" * 8]
 
     def add(row: dict, name: str, rec: dict | None, speedup: float | None) -> None:
         if rec is None:
             return
         lines.append(f"| {row['scenarios']:,} | {row['objects']:,} | {name} | {rec['wall_s']:.1f} | "
-                     f"{rec['cpu_s']:.1f} | {rec['peak_rss_mb']:.0f} | {rec['tree_rss_mb']:.0f} | "
+                     f"{rec['cpu_s']:.1f} | {rec['peak_rss_mb']:.0f} | {rec['tree_pss_mb']:.0f} | "
                      f"{'' if speedup is None else f'{speedup:.1f}x'} |")
 
     for row in rows:
