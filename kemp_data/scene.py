@@ -190,6 +190,15 @@ def _within(a, lo, hi):
     return True
 
 
+def _codes_within(a: np.ndarray, lo: int, hi: int) -> bool:
+    """`_within` for int8 or int32 codes (the callers have checked the dtype), compiled once, for int32: int8 codes
+    are widened first (a copy of a few hundred bytes, ~1 us) where a second specialization would cost a first
+    run ~0.1 s of compiling."""
+    if a.dtype.itemsize > 4:
+        raise TypeError(f"codes of {a.dtype}: at most 32 bits")
+    return bool(_within(a.astype(np.int32, copy=False), lo, hi))
+
+
 @njit
 def _non_decreasing(a):
     for i in range(1, a.shape[0]):
@@ -292,7 +301,7 @@ class Tracks:
         _check_array(where, "heading", self.heading, np.float32, (a, t))
         _check_array(where, "velocity", self.velocity, np.float32, (a, t, 2))
         _check(_distinct(self.ids), where, "track ids are not unique")
-        _check(_within(self.object_type, 0, 4), where, "unknown object type code")
+        _check(_codes_within(self.object_type, 0, 4), where, "unknown object type code")
         for name, arr in (("position", self.position), ("size", self.size), ("heading", self.heading),
                           ("velocity", self.velocity)):
             # float64 positions must also fit the float32 columns of the samples (1e39 is finite, inf there)
@@ -364,8 +373,8 @@ class MapFeatures:
         _check(self.point_offsets[0] == 0 and int(self.point_offsets[-1]) == len(self.points), where,
                "map point offsets do not match the points")
         _check(_non_decreasing(self.point_offsets), where, "map point offsets not monotone")
-        _check(_within(self.kind, _MAP_KIND_MIN, _MAP_KIND_MAX), where, "unknown map kind code")
-        _check(_within(self.polyline_type, 0, _POLYLINE_TYPE_MAX), where, "unknown map polyline type code")
+        _check(_codes_within(self.kind, _MAP_KIND_MIN, _MAP_KIND_MAX), where, "unknown map kind code")
+        _check(_codes_within(self.polyline_type, 0, _POLYLINE_TYPE_MAX), where, "unknown map polyline type code")
         if not _all_storable(self.points):  # finite, and within the range of the samples' float32 map columns
             j, k = np.argwhere(~(np.abs(self.points) <= FLOAT32_MAX))[0]
             i = int(np.searchsorted(self.point_offsets, j, "right") - 1)
@@ -395,8 +404,8 @@ class TrafficSignals:
         _check_array(where, "signal lane_id", self.lane_id, np.int64, (s,))
         _check_array(where, "signal state", self.state, np.int8, (s,))
         _check_array(where, "signal stop_point", self.stop_point, np.float64, (s, 3))
-        _check(_within(self.step, 0, num_steps - 1), where, "signal step out of range")
-        _check(_within(self.state, 0, 8), where, "unknown signal state code")
+        _check(_codes_within(self.step, 0, num_steps - 1), where, "signal step out of range")
+        _check(_codes_within(self.state, 0, 8), where, "unknown signal state code")
         if not _all_storable(self.stop_point):  # stop points go into the samples (float32)
             i, k = np.argwhere(~(np.abs(self.stop_point) <= FLOAT32_MAX))[0]
             raise SceneError(f"{where}: signal of lane id {self.lane_id[i]} at step {self.step[i]} has "
@@ -442,9 +451,9 @@ class Scene:
         _check_array(w, "tracks_to_predict", self.tracks_to_predict, np.int32, (n,))
         _check_array(w, "predict_difficulty", self.predict_difficulty, np.int8, (n,))
         a = self.tracks.num_tracks
-        _check(_within(self.tracks_to_predict, 0, a - 1), w,
+        _check(_codes_within(self.tracks_to_predict, 0, a - 1), w,
                f"tracks_to_predict index outside 0..{a - 1}")
-        _check(_distinct(self.tracks_to_predict), w, "tracks_to_predict lists a track twice")
+        _check(_distinct(self.tracks_to_predict.astype(np.int64)), w, "tracks_to_predict lists a track twice")
         _check(-1 <= self.sdc_index < a, w, f"sdc index {self.sdc_index} outside -1..{a - 1}")
         _check_array(w, "objects_of_interest", self.objects_of_interest, np.int64, (None,))
         self.map.validate(w)
@@ -457,7 +466,7 @@ class Scene:
         _check_array(w, "track_category", self.track_category, np.int8, (None,))
         _check(len(self.track_category) in (0, a), w,
                f"track_category has {len(self.track_category)} entries for {a} tracks")
-        _check(_within(self.track_category, 0, _TRACK_CATEGORY_MAX), w,
+        _check(_codes_within(self.track_category, 0, _TRACK_CATEGORY_MAX), w,
                "unknown track category code")
         if self.track_names:
             _check(len(set(self.track_names)) == a, w, "track_names are not unique")

@@ -1,6 +1,6 @@
 """A cold start compiles each kernel once per argument types: never once more because a caller passed a Python
 int constant, which numba types as a literal (Literal[int](0)) and compiles a specialization for (each one
-~0.1-0.4 s of a user's first run; docs/benchmarks.md#start-up)."""
+~0.1-0.4 s of a user's first run; docs/benchmarks.md#start-up), and, in the main job's commands, once in all."""
 
 from __future__ import annotations
 
@@ -52,3 +52,5 @@ def test_no_kernel_is_compiled_again_for_a_literal_argument(tmp_path: Path) -> N
     assert sum(map(len, kernels.values())) > 40  # the cold run compiled the nested kernels too
     twice = {name: sigs for name, sigs in kernels.items() if len(sigs) > 1 and any("Literal" in s for s in sigs)}
     assert not twice
+    # and none for a second dtype either (the Scene checks take their codes as int32, their ids as int64)
+    assert {name: sigs for name, sigs in kernels.items() if len(sigs) > 1} == {}
