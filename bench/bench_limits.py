@@ -13,13 +13,17 @@ CRC-32C pass, and nothing that touches every byte beats memcpy. Measured on one 
   - page-cache read: a file of --mb MB written to a temporary folder and read back (after one warm read)
     with `readinto` into a preallocated buffer, in 16 MB reads (the reader's largest).
 
-Prints one row per pass: the median and best GB/s over --rounds.
+Prints one row per pass: the median and best GB/s over --rounds. Then what the second core adds: memcpy and the
+CRC-32C pass again in two processes at once (each its own buffer, started together), each process's rate
+against one process alone, in the same run (a guest's two CPUs may share a physical core or its memory
+bandwidth: then two workers do less than twice the work of one).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import platform
 import statistics
@@ -41,6 +45,37 @@ def _rate(fn: Callable[[], object], nbytes: int, rounds: int) -> list[float]:
         fn()
         out.append(nbytes / (time.perf_counter() - start) / 1e9)
     return out
+
+
+def _pass_rates(kind: str, mb: int, rounds: int, start: object | None = None) -> list[float]:
+    """GB/s of `rounds` passes of `kind` ("memcpy" or "crc") over a buffer of its own; `start`: a barrier to wait
+    at first (two processes then run together)."""
+    n = mb << 20
+    src = np.random.default_rng(1).integers(0, 256, n, dtype=np.uint8)
+    dst = np.empty_like(src)
+    data = src.tobytes()
+    fn = (lambda: np.copyto(dst, src)) if kind == "memcpy" else (lambda: google_crc32c.value(data))
+    if start is not None:
+        start.wait()  # type: ignore[attr-defined]
+    return _rate(fn, n, rounds)
+
+
+def _in_process(kind: str, mb: int, rounds: int, start: object, out: object) -> None:
+    out.put(_pass_rates(kind, mb, rounds, start))  # type: ignore[attr-defined]
+
+
+def two_at_once(kind: str, mb: int, rounds: int) -> tuple[list[float], list[float]]:
+    """(one process alone, the two processes' rates together): GB/s of each process's passes."""
+    ctx = mp.get_context("spawn")
+    alone = _pass_rates(kind, mb, rounds)
+    start, out = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_in_process, args=(kind, mb, rounds, start, out)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    both = [r for _ in procs for r in out.get(timeout=600)]
+    for p in procs:
+        p.join()
+    return alone, both
 
 
 def main() -> None:
@@ -92,8 +127,19 @@ def main() -> None:
     print(f"|{'-' * 46}|---:|---:|")
     for name, values in rows.items():
         print(f"| {name:<44} | {statistics.median(values):.2f} | {max(values):.2f} |")
+    two = {kind: two_at_once(kind, args.mb, args.rounds) for kind in ("memcpy", "crc")}
+    print()
+    print("two processes at once, each on its own buffer (the same run): GB/s of each process")
+    print("| pass | one process alone, median | each of two at once, median | two at once / one alone |")
+    print("|---|---:|---:|---:|")
+    for kind, (alone, both) in two.items():
+        a, b = statistics.median(alone), statistics.median(both)
+        print(f"| {'memcpy (numpy.copyto)' if kind == 'memcpy' else 'CRC-32C, one call'} | {a:.2f} | {b:.2f} | "
+              f"{2 * b / a:.2f}x |")
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine, "mb": args.mb, "gb_per_s": rows}, indent=1))
+        args.json.write_text(json.dumps({"machine": machine, "mb": args.mb, "gb_per_s": rows,
+                                         "two_at_once": {k: {"alone": a, "each_of_two": b}
+                                                         for k, (a, b) in two.items()}}, indent=1))
 
 
 if __name__ == "__main__":

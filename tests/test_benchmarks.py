@@ -26,6 +26,10 @@ def test_bench_limits(tmp_path: Path) -> None:
         assert f"| {row}" in out
     rates = json.loads((tmp_path / "l.json").read_text())["gb_per_s"]
     assert len(rates) == 5 and all(v[0] > 0 for v in rates.values())
+    assert "two processes at once" in out and "| CRC-32C, one call | " in out
+    two = json.loads((tmp_path / "l.json").read_text())["two_at_once"]
+    assert set(two) == {"memcpy", "crc"}
+    assert all(len(r["alone"]) == 1 and len(r["each_of_two"]) == 2 and min(r["each_of_two"]) > 0 for r in two.values())
 
 
 def test_bench_womd_gt_read(tmp_path: Path) -> None:
