@@ -9,8 +9,8 @@ A ground-truth path is one of:
 
 Both go through `ScenarioTracks`, so the two give identical numbers. Scenarios stream one at a time, and
 only the tracks of the requested scenarios are kept: memory is bounded by a file, never by the dataset.
-`map_ground_truth` runs a consumer over each raw file in worker processes (kemp-score evaluates each file's
-units where it was decoded, so only small per-unit results travel back).
+`map_ground_truth` runs a consumer over each raw file (or span of one) in worker processes (kemp-score evaluates
+each task's units where they were decoded, so only small per-unit results travel back).
 """
 
 from __future__ import annotations
@@ -22,13 +22,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
+from kemp_data.io.fs import input_size
 from kemp_data.io.pool import WorkerProcesses
+from kemp_data.io.tfrecord import Span, index_tfrecord, split_spans
 from kemp_data.shards.reader import ShardError
 from kemp_data.shards.tracks import ScenarioTracks, iter_scenario_tracks
 from kemp_data.womd import read_womd_file
 from kemp_metrics.errors import GroundTruthError
 from kemp_metrics.io.sources import decode_workers
-from kemp_metrics.io.womd.sources import GroundTruthSource, raw_files, resolve_ground_truth
+from kemp_metrics.io.womd.sources import RAW_KIND, GroundTruthSource, raw_files, resolve_ground_truth
 from kemp_metrics.io.workers import worker_processes
 
 T = TypeVar("T")
@@ -60,9 +62,9 @@ class GroundTruthItem:
 # ------------------------------------------------------------------------------------------------
 # Streaming, in this process or in worker processes (one raw file per task)
 # ------------------------------------------------------------------------------------------------
-def _iter_womd_file(path: str, wanted: Container[str] | None) -> Iterator[GroundTruthItem]:
-    """Every scenario of one raw file; tracks only for the wanted ones (None: all)."""
-    for rec in read_womd_file(path, tracks_only=True):  # scoring needs no map: skip decoding it
+def _iter_womd_file(path: str, wanted: Container[str] | None, span: Span | None = None) -> Iterator[GroundTruthItem]:
+    """Every scenario of one raw file (or of a span of its records); tracks only for the wanted ones (None: all)."""
+    for rec in read_womd_file(path, tracks_only=True, span=span):  # scoring needs no map: skip decoding it
         sid = rec.scene.scenario_id
         keep = wanted is None or sid in wanted
         yield GroundTruthItem(sid, path, ScenarioTracks.from_scene(rec.scene) if keep else None)
@@ -91,8 +93,28 @@ def _items(src: GroundTruthSource, wanted: Container[str] | None) -> Iterator[Gr
     return _checked(_iter_womd_file(str(src.path), wanted))
 
 
-def _work(consume: Callable, wanted: Container[str] | None, path: str):
-    return consume(_checked(_iter_womd_file(path, wanted)))
+def _work(consume: Callable, wanted: Container[str] | None, path: str, span: Span | None):
+    return consume(_checked(_iter_womd_file(path, wanted, span)))
+
+
+# A worker pool's tasks: whole raw files, or, where the files are few for the workers, spans of them, at least this
+# many tasks per worker, so that the workers finish together (7 files on 2 workers: one would decode 4 files while
+# the other, done with 3, waits).
+TASKS_PER_WORKER = 4
+
+
+def _tasks(sources: Sequence[GroundTruthSource], workers: int) -> list[tuple[GroundTruthSource, Span | None]]:
+    """Each source with the span of it a task reads (None: the whole file, or a shard folder)."""
+    n_raw = sum(s.kind == RAW_KIND for s in sources)
+    pieces = -(-TASKS_PER_WORKER * workers // n_raw) if n_raw else 1
+    tasks: list[tuple[GroundTruthSource, Span | None]] = []
+    for src in sources:
+        offsets = index_tfrecord(src.path) if src.kind == RAW_KIND and pieces > 1 else None
+        if offsets is None:  # a shard folder, enough files, or framing to be read whole (the reader reports it)
+            tasks.append((src, None))
+        else:
+            tasks.extend((src, span) for span in split_spans(offsets, input_size(src.path), pieces))
+    return tasks
 
 
 def womd_workers(workers: int, preload: Sequence[str] = WORKER_PRELOAD) -> WorkerProcesses:
@@ -119,9 +141,10 @@ def map_ground_truth(
 ) -> Iterator[T]:
     """``consume(items)`` for the scenarios of each raw file and of each shard folder, in input order.
 
-    With ``workers`` > 1 (or a pool from `womd_workers`), raw files are consumed in worker processes, at most two files
-    per worker ahead, so memory stays bounded by a few files; ``consume`` and ``scenario_ids`` are then
-    pickled with every file's task (keep them light). Shard folders are always consumed in this process.
+    With ``workers`` > 1 (or a pool from `womd_workers`), raw files are consumed in worker processes, at most two
+    tasks per worker ahead, so memory stays bounded by a few files; where the files are few for the workers, a task
+    is a span of a file's records (`TASKS_PER_WORKER`), and ``consume`` then runs once per span. ``consume`` and
+    ``scenario_ids`` are pickled with every task (keep them light). Shard folders are always consumed in this process.
     workers: None picks `default_workers` (one per core for large raw inputs).
     """
     sources = resolve_ground_truth(paths)
@@ -135,18 +158,19 @@ def map_ground_truth(
         for src in sources:
             yield consume(_items(src, wanted))
         return
-    pending: deque = deque()  # futures of raw files, or a shard folder's source (consumed here)
-    todo = iter(sources)
+    pending: deque = deque()  # futures of raw files' tasks, or a shard folder's source (consumed here)
+    todo = iter(_tasks(sources, pool.workers))
     exhausted = False
 
     def fill() -> None:
         nonlocal exhausted
         while not exhausted and len(pending) < 2 * pool.workers:
-            src = next(todo, None)
-            if src is None:
+            task = next(todo, None)
+            if task is None:
                 exhausted = True
                 return
-            pending.append(pool.submit(_work, consume, wanted, str(src.path)) if src.kind == "womd-tfrecord"
+            src, span = task
+            pending.append(pool.submit(_work, consume, wanted, str(src.path), span) if src.kind == RAW_KIND
                            else src)
 
     fill()

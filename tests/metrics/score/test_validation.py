@@ -179,6 +179,19 @@ def test_scenario_twice_in_the_ground_truth(base, synthetic_raw, synthetic_shard
         score_womd(path, [*synthetic_raw, synthetic_shards])
 
 
+def test_scenario_twice_in_one_file_read_in_spans_by_workers(base, synthetic_raw, tmp_path):
+    """With worker processes a file is read in spans (one record each here): a scenario repeated in another span
+    of the same file is still found, and named with the file."""
+    from kemp_data.womd.synthetic import write_synthetic_file
+
+    _, path = base
+    twice = tmp_path / "twice.tfrecord"
+    write_synthetic_file(twice, [10, 11, 12, 13, 10], num_tracks=30, num_map_points=400)
+    with pytest.raises(GroundTruthError, match=rf"{twice}: scenario 'synth00000000010' appears twice in the "
+                                               rf"ground truth \(also in {twice}\)"):
+        score_womd(path, [twice, synthetic_raw[1]], workers=2)
+
+
 def test_bad_ground_truth_paths(base, tmp_path):
     _, path = base
     with pytest.raises(GroundTruthError, match=r"no such ground-truth file or folder"):

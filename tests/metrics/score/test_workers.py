@@ -119,3 +119,29 @@ def test_workers_forked_from_the_server_start_with_its_kernels(tmp_path, warm_ca
                           env=warm_cache)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[1, 1]"
+
+
+def test_few_raw_files_are_cut_into_spans_so_that_the_workers_finish_together(synthetic_raw, synthetic_shards,
+                                                                               tmp_path):
+    from kemp_data.io.tfrecord import index_tfrecord
+    from kemp_metrics.io.womd.ground_truth import TASKS_PER_WORKER, _tasks
+    from kemp_metrics.io.womd.sources import resolve_ground_truth
+
+    sources = resolve_ground_truth([synthetic_raw[0], synthetic_shards, synthetic_raw[1]])
+    tasks = _tasks(sources, workers=2)
+    # 2 files for 2 workers: each file in ceil(4 * 2 / 2) = 4 spans (one record each here), the shards whole
+    assert [(t[0].kind, t[1] is None) for t in tasks] == [("womd-tfrecord", False)] * 4 + [("shards", True)] + [
+        ("womd-tfrecord", False)] * 4
+    for path in synthetic_raw:  # the spans of a file cover its records once, in order
+        spans = [span for src, span in tasks if src.path == path]
+        assert [s.first_record for s in spans] == [0, 1, 2, 3] and all(s.records == 1 for s in spans)
+        assert [s.start for s in spans] == index_tfrecord(path)
+    assert len(_tasks(resolve_ground_truth(synthetic_raw), workers=1)) == 4  # 1 worker: 2 spans of each file
+    enough = []
+    for i in range(TASKS_PER_WORKER):
+        enough.append(tmp_path / f"copy-{i}.tfrecord")
+        enough[-1].write_bytes(synthetic_raw[0].read_bytes())
+    assert [span for _, span in _tasks(resolve_ground_truth(enough), workers=1)] == [None] * TASKS_PER_WORKER
+    damaged = tmp_path / "damaged.tfrecord"
+    damaged.write_bytes(synthetic_raw[0].read_bytes()[:-3])  # truncated: its framing is read whole, by the reader
+    assert [span for _, span in _tasks(resolve_ground_truth([damaged, synthetic_raw[1]]), workers=2)][0] is None
