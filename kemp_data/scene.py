@@ -412,6 +412,27 @@ class TrafficSignals:
                              f"{_unstorable(float(self.stop_point[i, k]))} stop point")
 
 
+def _read_only(value: object) -> None:
+    """Every array of a MapFeatures, TrafficSignals or Ragged made read-only."""
+    for name in value.__dataclass_fields__:  # type: ignore[attr-defined]
+        field_value = getattr(value, name)
+        if isinstance(field_value, np.ndarray):
+            field_value.flags.writeable = False
+        elif isinstance(field_value, Ragged):
+            _read_only(field_value)
+
+
+# The map and the signals of every scene that has none (a tracks-only decode: kemp-score's ground truth), shared,
+# read-only and validated once here: `Scene.validate` skips them (~35 us of checks and ~70 us of building empty
+# arrays per scene, a quarter of a scenario's ground-truth read).
+NO_MAP = MapFeatures.empty()
+_read_only(NO_MAP)
+NO_MAP.validate("the empty map")
+NO_SIGNALS = TrafficSignals.empty()
+_read_only(NO_SIGNALS)
+NO_SIGNALS.validate("the empty signals", 1)
+
+
 @dataclass(frozen=True, eq=False)
 class Scene:
     """One scenario. `validate()` runs at construction."""
@@ -456,8 +477,10 @@ class Scene:
         _check(_distinct(self.tracks_to_predict.astype(np.int64)), w, "tracks_to_predict lists a track twice")
         _check(-1 <= self.sdc_index < a, w, f"sdc index {self.sdc_index} outside -1..{a - 1}")
         _check_array(w, "objects_of_interest", self.objects_of_interest, np.int64, (None,))
-        self.map.validate(w)
-        self.signals.validate(w, t)
+        if self.map is not NO_MAP:
+            self.map.validate(w)
+        if self.signals is not NO_SIGNALS:
+            self.signals.validate(w, t)
         for name in ("track_names", "track_source_types"):
             labels = getattr(self, name)
             _check(isinstance(labels, tuple) and all(isinstance(x, str) for x in labels), w,

@@ -18,6 +18,8 @@ from kemp_data.io.fs import InputPath, as_input
 from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
 from kemp_data.jit import njit
 from kemp_data.scene import (
+    NO_MAP,
+    NO_SIGNALS,
     MapFeatures,
     MapKind,
     PolylineType,
@@ -107,14 +109,8 @@ def _tracks_from_flat(where: str, ids, types, nstates, f64, f32, valid, num_ts: 
     ), t
 
 
-def scene_from_arrays(d: dict[str, Any]) -> Scene:
-    """Build a Scene from the flat arrays of `_wire.decode_scenario_arrays`."""
-    sid = d["scenario_id"]
-    where = f"scenario {sid!r}"
-    tracks, t = _tracks_from_flat(where, d["track_id"], d["track_type"], d["track_num_states"], d["state_f64"],
-                                  d["state_f32"], d["state_valid"], len(d["timestamps"]))
-    timestamps = d["timestamps"] if len(d["timestamps"]) else np.arange(t, dtype=np.float64) * 0.1
-
+def _map_from_arrays(d: dict[str, Any]) -> MapFeatures:
+    """The map features of `_wire.decode_scenario_arrays`'s arrays (at least one feature)."""
     kinds = d["map_kind"]
     keep = kinds != 0  # a feature with no oneof member carries no geometry
     npts = d["map_num_points"]
@@ -134,7 +130,7 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
     ptypes = _PTYPE_TABLE[kinds_k, np.clip(subs, 0, _PTYPE_TABLE.shape[1] - 1)]
     with np.errstate(over="ignore"):  # a double speed limit beyond float32 becomes inf, as in scene_from_proto
         speed = d["map_speed_limit"][keep].astype(np.float32)
-    mf = MapFeatures(
+    return MapFeatures(
         ids=d["map_id"][keep],
         kind=_KIND_TABLE[kinds_k],
         polyline_type=ptypes,
@@ -145,7 +141,18 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
         exit_lanes=_ragged(d["map_num_exit"], d["exit_lanes"]),
         controlled_lanes=_ragged(d["map_num_stop_lanes"], d["stop_sign_lanes"]),
     )
-    signals = TrafficSignals(
+
+
+def scene_from_arrays(d: dict[str, Any]) -> Scene:
+    """Build a Scene from the flat arrays of `_wire.decode_scenario_arrays`."""
+    sid = d["scenario_id"]
+    where = f"scenario {sid!r}"
+    tracks, t = _tracks_from_flat(where, d["track_id"], d["track_type"], d["track_num_states"], d["state_f64"],
+                                  d["state_f32"], d["state_valid"], len(d["timestamps"]))
+    timestamps = d["timestamps"] if len(d["timestamps"]) else np.arange(t, dtype=np.float64) * 0.1
+
+    mf = _map_from_arrays(d) if len(d["map_kind"]) else NO_MAP
+    signals = NO_SIGNALS if not len(d["lane_state_lane"]) else TrafficSignals(
         step=np.repeat(np.arange(len(d["dyn_num_lane_states"]), dtype=np.int32), d["dyn_num_lane_states"]),
         lane_id=d["lane_state_lane"],
         state=d["lane_state_state"].astype(np.int8),

@@ -115,3 +115,20 @@ def test_tracks_only_decode_equals_the_full_decode_without_the_map(real_womd) ->
         for name in ("ids", "object_type", "position", "size", "heading", "velocity", "valid"):
             np.testing.assert_array_equal(getattr(lite.tracks, name), getattr(full.tracks, name))
         np.testing.assert_array_equal(lite.tracks_to_predict, full.tracks_to_predict)
+
+
+def test_scenes_without_a_map_share_one_validated_read_only_empty_map(real_womd) -> None:
+    """A tracks-only decode (kemp-score's ground truth) builds and checks no empty map or signals per scene: it
+    shares kemp_data.scene's, which are read-only; a scene with a map still has its own, checked."""
+    from kemp_data.scene import NO_MAP, NO_SIGNALS
+    from kemp_data.womd.adapter import decode_scenario
+
+    payload = next(read_tfrecord(real_womd)).payload
+    lite = decode_scenario(payload, "numba", tracks_only=True)
+    assert lite.map is NO_MAP and lite.signals is NO_SIGNALS
+    with pytest.raises(ValueError, match="read-only"):
+        NO_MAP.points[...] = 0
+    with pytest.raises(ValueError, match="read-only"):
+        NO_SIGNALS.step[...] = 0
+    full = decode_scenario(payload, "numba")
+    assert full.map is not NO_MAP and full.map.num_features > 0 and full.signals is not NO_SIGNALS
