@@ -422,15 +422,14 @@ def _read_only(value: object) -> None:
             _read_only(field_value)
 
 
-# The map and the signals of every scene that has none (a tracks-only decode: kemp-score's ground truth), shared,
-# read-only and validated once here: `Scene.validate` skips them (~35 us of checks and ~70 us of building empty
-# arrays per scene, a quarter of a scenario's ground-truth read).
+# The map and the signals of every scene that has none (a tracks-only decode: kemp-score's ground truth), shared and
+# read-only; valid by construction (tests/data/womd/test_tf_example.py validates them), so `Scene.validate` skips
+# them: ~35 us of checks and ~70 us of building empty arrays per scene, a quarter of a scenario's ground-truth read.
+# (Not validated here: that would run kernels at import, and compile read-only variants of them.)
 NO_MAP = MapFeatures.empty()
 _read_only(NO_MAP)
-NO_MAP.validate("the empty map")
 NO_SIGNALS = TrafficSignals.empty()
 _read_only(NO_SIGNALS)
-NO_SIGNALS.validate("the empty signals", 1)
 
 
 @dataclass(frozen=True, eq=False)

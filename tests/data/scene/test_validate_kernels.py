@@ -56,3 +56,24 @@ def scene(womd_fixture_files):
 def test_each_check_names_its_problem(scene, change, message: str) -> None:
     with pytest.raises(SceneError, match=rf"scenario '{scene.scenario_id}': {message}"):
         dataclasses.replace(scene, **change(scene))
+
+
+NO_KERNEL_AT_IMPORT = """
+import sys
+from numba.core.registry import CPUDispatcher
+import kemp_data.scene, kemp_data.womd, kemp_data.shards.tracks
+print(sorted(f"{name}.{key}" for name, module in list(sys.modules.items()) if name.startswith("kemp")
+             for key, value in vars(module).items() if isinstance(value, CPUDispatcher) and value.overloads))
+"""
+
+
+def test_importing_runs_no_kernel() -> None:
+    """Importing kemp's modules loads (or compiles) no numba kernel: a process pays for the kernels it runs, when it
+    runs them (the shared empty map, kemp_data.scene.NO_MAP, is not validated at import for this reason)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", NO_KERNEL_AT_IMPORT], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"

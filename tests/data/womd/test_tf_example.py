@@ -126,6 +126,8 @@ def test_scenes_without_a_map_share_one_validated_read_only_empty_map(real_womd)
     payload = next(read_tfrecord(real_womd)).payload
     lite = decode_scenario(payload, "numba", tracks_only=True)
     assert lite.map is NO_MAP and lite.signals is NO_SIGNALS
+    NO_MAP.validate("the empty map")  # what Scene.validate skips for them
+    NO_SIGNALS.validate("the empty signals", 1)
     with pytest.raises(ValueError, match="read-only"):
         NO_MAP.points[...] = 0
     with pytest.raises(ValueError, match="read-only"):
