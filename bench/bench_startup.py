@@ -22,7 +22,8 @@ command itself (the other kernels' cache loads, pyarrow's first table, which imp
 input is a pandas object, and the work). And the modules imported in all, by package, and the kernels loaded.
 
 With --compile-profile N, only what a cold cache compiles: each command's steps in one process on an empty
-cache, every kernel's compile timed (numba's compile events), the N longest printed.
+cache, every kernel's compile timed (numba's compile events), the N longest printed, with numba's own timing
+of the two largest passes of each (type inference, native lowering; summed over a kernel's signatures).
 
 With --rev, only `kemp-preprocess womd` of the fixtures and `kemp-score` of them (the raw files as ground
 truth), cold and warm, for this checkout and for the git revision REV (a temporary worktree), each run as
@@ -140,7 +141,20 @@ else:
     from kemp_data.womd.synthetic import warm_up_payload
     decode_scenario(warm_up_payload(1), "numba", tracks_only=True)
     TASKS["score"](work)
-print(json.dumps({"total_s": time.perf_counter() - t, "compiles": records}))
+total = time.perf_counter() - t
+# numba's own timing of its compiler passes (each compile's metadata): type inference (which includes compiling
+# the callees it resolves) and native lowering (LLVM IR, LLVM's optimization and machine code), per kernel
+from numba.core.registry import CPUDispatcher
+passes = {}
+for name, module in list(sys.modules.items()):
+    for value in list(vars(module).values()) if name.startswith("kemp") else ():
+        if isinstance(value, CPUDispatcher) and value.py_func.__module__ == name:
+            for cres in value.overloads.values():
+                times = cres.metadata.get("pipeline_times", {}).get("nopython", {})
+                rec = passes.setdefault(f"{name}.{value.py_func.__qualname__}", {"typing_s": 0.0, "lowering_s": 0.0})
+                rec["typing_s"] += sum(v.run for k, v in times.items() if k.endswith("type_inference"))
+                rec["lowering_s"] += sum(v.run for k, v in times.items() if k.endswith("lowering"))  # parfor too
+print(json.dumps({"total_s": total, "compiles": records, "passes": passes}))
 """
 
 
@@ -159,10 +173,13 @@ def compile_profile(top: int) -> None:
         print(f"\n{command}: {r['total_s']:.2f} s in all (imports and work included), {len(compiles)} compiles, "
               f"{sum(c['exclusive_s'] for c in compiles):.2f} s of them ({kemp:.2f} s in kemp's own kernels, the "
               "rest numpy functions numba compiles for them)")
-        print("| kernel | exclusive s | inclusive s (with the callees it compiled) |")
-        print("|---|---:|---:|")
+        print("| kernel | exclusive s | inclusive s (with the callees it compiled) | type inference s (callees "
+              "included) | native lowering s (LLVM included) |")
+        print("|---|---:|---:|---:|---:|")
         for c in compiles[:top]:
-            print(f"| `{c['kernel']}` | {c['exclusive_s']:.2f} | {c['inclusive_s']:.2f} |")
+            p = r["passes"].get(c["kernel"])
+            split = f"{p['typing_s']:.2f} | {p['lowering_s']:.2f}" if p else " | "
+            print(f"| `{c['kernel']}` | {c['exclusive_s']:.2f} | {c['inclusive_s']:.2f} | {split} |")
 
 
 def compare_rev(rev: str, rounds: int) -> None:

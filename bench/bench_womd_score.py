@@ -204,6 +204,32 @@ def _kb(path: str, field: str) -> int:
     return 0
 
 
+_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _sample_processes(root: int, seen: dict[int, dict], t0: float) -> None:
+    """Each process of the tree under `root`: its role, when it was first seen (s after t0) and its CPU so far
+    (user + system, sampled: the last ~50 ms of each is missed; the exact total is `run_measured`'s cpu_s)."""
+    stack = [root]
+    while stack:
+        p = stack.pop()
+        try:
+            fields = open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()
+            cmd = open(f"/proc/{p}/cmdline").read().replace("\0", " ")
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    stack.extend(int(c) for c in f.read().split())
+        except (FileNotFoundError, ProcessLookupError, PermissionError):
+            continue
+        ppid = int(fields[1])
+        parent_role = seen.get(ppid, {}).get("role")
+        role = ("main" if p == root else "worker" if parent_role == "fork server" or "multiprocessing.spawn" in cmd
+                else "fork server" if "multiprocessing.forkserver" in cmd
+                else "resource tracker" if "resource_tracker" in cmd else "other")
+        rec = seen.setdefault(p, {"role": role, "started_s": time.perf_counter() - t0})
+        rec["cpu_s"] = (int(fields[11]) + int(fields[12])) / _TCK
+
+
 def _tree_memory_mb(pid: int) -> tuple[float, float]:
     """(the memory of the tree under pid: its processes' summed PSS, so that the pages a fork server shares
     with its workers count once; its largest process's RSS), MB."""
@@ -228,12 +254,14 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True, cwd=cwd)
     peak = {"tree": 0.0, "largest": 0.0}
+    processes: dict[int, dict] = {}
     done = threading.Event()
 
     def sample() -> None:
         while not done.wait(0.05):
             tree, largest = _tree_memory_mb(proc.pid)
             peak["tree"], peak["largest"] = max(peak["tree"], tree), max(peak["largest"], largest)
+            _sample_processes(proc.pid, processes, t)
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -276,6 +304,7 @@ def run_measured(cmd: list[str], env: dict | None = None, timeout_s: float = 180
     return {"wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode,
             "stdout": "".join(chunks["out"]), "stderr": "".join(chunks["err"])[-4000:],
             "peak_rss_mb": peak_mb, "tree_pss_mb": max(peak["tree"], peak_mb),
+            "processes": sorted(processes.values(), key=lambda r: r["started_s"]),
             "load_before": os.getloadavg()[0]}
 
 
@@ -414,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         parquet, units = write_predictions(args.workdir, ns)
         row = {"files": nf, "scenarios": ns, "objects": units, "trajectories": units * MODES}
         row["read_only"] = read_only(args.repeat, files)
-        keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_pss_mb", "load_before", "runs", "walls_s")
+        keys = ("wall_s", "cpu_s", "peak_rss_mb", "tree_pss_mb", "load_before", "runs", "walls_s", "processes")
         out_json = args.workdir / "kemp.json"
         inputs = [*files, str(parquet)]
         paths: dict[str, Path_] = {
@@ -488,7 +517,12 @@ def _row_line(row: dict) -> str:
               f"max diff {max(row['max_abs_diff'].values()):.1e}")
     else:
         s += f", official not run ({row['official_skipped']})"
-    return s
+    return s + "\n  kemp-score's processes (started at s, CPU s, sampled): " + processes_line(cli)
+
+
+def processes_line(rec: dict) -> str:
+    """The processes of one run: role (started at, CPU)."""
+    return ", ".join(f"{p['role']} ({p['started_s']:.2f}, {p['cpu_s']:.2f})" for p in rec.get("processes", []))
 
 
 def format_table(rows: list[dict]) -> str:

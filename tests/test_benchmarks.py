@@ -65,9 +65,12 @@ def test_bench_startup_compile_profile() -> None:
     assert "| `kemp_data.vectorize._kernels.nearest_segments` |" in preprocess
     assert "| `kemp_metrics.womd._kernels.evaluate_units` |" in score and "_kernels.nearest" not in score
     assert "mergesort" not in out and "partition" not in out  # replaced by kemp_data.sorting
+    decoder = next(line for line in preprocess.splitlines() if line.startswith("| `kemp_data.womd._wire._decode` |"))
+    exclusive, inclusive, typing, lowering = (float(x) for x in decoder.split("|")[2:6])
+    assert 0 < typing + lowering <= inclusive * 1.05 and exclusive <= inclusive  # numba's pass timings, per kernel
     for line in out.splitlines():
         if line.startswith("| `"):
-            exclusive, inclusive = (float(v) for v in line.rstrip(" |").split(" | ")[1:])
+            exclusive, inclusive = (float(v) for v in line.split(" | ")[1:3])
             assert 0 < exclusive <= inclusive + 1e-9
 
 
@@ -143,6 +146,7 @@ if os.fork() == 0:  # a child that outlives its parent (as a fork server and its
     while time.process_time() < end:
         pass
     os._exit(0)
+time.sleep(0.2)  # long enough to be sampled
 os._exit(0)
 """
 
@@ -152,10 +156,13 @@ def test_bench_womd_score_counts_the_cpu_of_processes_that_outlive_the_command()
     """kemp-score's workers are the children of a fork server that exits after kemp-score: the measured CPU
     time still includes theirs (the bench is the subreaper of what its commands leave behind)."""
     probe = (f"import sys; sys.path.insert(0, {str(REPO_ROOT / 'bench')!r}); import bench_womd_score as b; "
-             f"b.become_subreaper(); print(b.run_measured([sys.executable, '-c', {ORPHAN!r}])['cpu_s'])")
+             f"b.become_subreaper(); r = b.run_measured([sys.executable, '-c', {ORPHAN!r}]); "
+             f"print(r['cpu_s'], [p['role'] for p in r['processes']][:1])")
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
-    assert float(proc.stdout) >= 0.4
+    cpu, roles = proc.stdout.split(" ", 1)
+    assert float(cpu) >= 0.4
+    assert roles.strip() == "['main']"  # the per-process samples (kemp-score's: main, fork server, workers)
 
 
 @pytest.mark.slow  # generates a raw file, scores it 5 times, and a worktree compiles its kernels once
