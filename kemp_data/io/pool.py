@@ -6,8 +6,10 @@ numba's, Arrow's or a progress bar's threads, which ``fork`` would copy mid-flig
 fork server so each worker starts warm (`start_server` starts the server early, so that it imports them
 while the caller does its own start-up), every worker started at once (``warm``: the processes start while
 the caller does other work), and `terminate` to stop the workers of an aborted run without waiting for their
-tasks. Each worker reports its process id when it starts, so terminating needs no private attribute of the
-executor.
+tasks. The fork server and the workers ignore SIGINT: Ctrl-C is the caller's, which closes the pool (leaving
+its ``with`` block waits for the running tasks and drops the queued ones) or terminates it; no worker prints
+a KeyboardInterrupt of its own. Each worker reports its process id when it starts, so terminating needs no
+private attribute of the executor.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import multiprocessing.forkserver
 import os
 import queue
 import signal
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Literal
 
@@ -38,13 +41,29 @@ def start_context(start: StartMethod = "forkserver", preload: Sequence[str] = ()
     return ctx
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored in this process meanwhile, so that the processes it starts ignore it (an ignored signal
+    stays ignored across exec, and Python then leaves it so; a fork server's workers get its disposition). Only
+    in the main thread, where Python handles signals, and where the handler is Python's to restore."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def start_server(context: Any) -> None:
-    """Start the fork server of a ``forkserver`` context now (a no-op for ``spawn``), without waiting for it:
-    it imports its preloads meanwhile, and a pool made later forks its workers from it at once (making that
-    pool waits for the server's preloads). A process has one fork server: its preloads are those set when it
-    first starts (`start_context`)."""
+    """Start the fork server of a ``forkserver`` context now (a no-op for ``spawn``, or if it runs), without
+    waiting for it: it imports its preloads meanwhile, and a pool made later forks its workers from it at once
+    (making that pool waits for the server's preloads). A process has one fork server: its preloads are those
+    set when it first starts (`start_context`)."""
     if context.get_start_method() == "forkserver":
-        multiprocessing.forkserver.ensure_running()
+        with _sigint_ignored():
+            multiprocessing.forkserver.ensure_running()
 
 
 def _noop() -> None:
@@ -69,13 +88,15 @@ class WorkerProcesses:
                  initargs: tuple = (), warm: bool = False) -> None:
         self.workers = max(1, int(workers))
         self.context = start_context() if context is None else context
+        start_server(self.context)  # (if not yet running) with SIGINT ignored, which its workers inherit
         self._pids = self.context.Queue()
         self._known: set[int] = set()
         self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=self.context,
                                              initializer=_start, initargs=(self._pids, initializer, initargs))
         if warm:
-            for _ in range(self.workers):  # each submit starts one more process, up to max_workers
-                self._executor.submit(_noop)
+            with _sigint_ignored():  # spawned workers (no fork server) ignore it too
+                for _ in range(self.workers):  # each submit starts one more process, up to max_workers
+                    self._executor.submit(_noop)
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
         return self._executor.submit(fn, *args)

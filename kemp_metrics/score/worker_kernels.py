@@ -2,11 +2,17 @@
 
 The fork server imports it once (`kemp_metrics.score.workers.PRELOAD`), so every worker forked from it starts
 with scoring's modules imported and its kernels loaded (`kemp_metrics.score.warmup.load_worker_kernels`)
-instead of each worker importing and loading them itself. Nothing else imports it.
+instead of each worker importing and loading them itself. It also makes the server leave without the
+interpreter's teardown (of numba, LLVM and numpy's threads: 1-2 s of CPU after kemp-score has exited, measured
+by `bench/bench_womd_score.py`'s process samples). Nothing else imports it.
 """
 
 from __future__ import annotations
 
+import atexit
+
+from kemp_data.io.process import exit_now
 from kemp_metrics.score.warmup import load_worker_kernels
 
 LOADED = load_worker_kernels()  # whether the kernels were loaded (False on a cold cache)
+atexit.register(exit_now, 0)  # the server ends when its caller has gone; the workers it forked exit on their own

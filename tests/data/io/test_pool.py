@@ -62,3 +62,30 @@ def test_initializer_runs_in_each_worker(tmp_path):
 
 def _touch(folder: str) -> None:
     open(os.path.join(folder, str(os.getpid())), "w").close()
+
+
+SIGINT_IN_WORKERS = """
+import signal, sys
+from kemp_data.io.pool import WorkerProcesses, start_context
+
+if __name__ == "__main__":
+    with WorkerProcesses(2, context=start_context(sys.argv[1]), warm=True) as pool:
+        seen = {pool.submit(signal.getsignal, signal.SIGINT).result(timeout=60) for _ in range(4)}
+    print(seen == {signal.SIG_IGN}, signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+"""
+
+
+@pytest.mark.parametrize("start", ["forkserver", "spawn"])
+def test_workers_and_their_fork_server_leave_ctrl_c_to_the_caller(start, tmp_path):
+    """The workers ignore SIGINT (the fork server was started ignoring it, a spawned worker inherits it), so a
+    Ctrl-C reaches the caller alone, which closes the pool: no worker prints a KeyboardInterrupt of its own.
+    The caller's own handler is back once the workers are started."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "sigint.py"  # a file: spawned workers import the main module by its path
+    script.write_text(SIGINT_IN_WORKERS)
+    proc = subprocess.run([sys.executable, str(script), start], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "True True"
