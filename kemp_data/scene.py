@@ -412,24 +412,27 @@ class TrafficSignals:
                              f"{_unstorable(float(self.stop_point[i, k]))} stop point")
 
 
-def _read_only(value: object) -> None:
-    """Every array of a MapFeatures, TrafficSignals or Ragged made read-only."""
-    for name in value.__dataclass_fields__:  # type: ignore[attr-defined]
-        field_value = getattr(value, name)
-        if isinstance(field_value, np.ndarray):
-            field_value.flags.writeable = False
-        elif isinstance(field_value, Ragged):
-            _read_only(field_value)
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """`a` as a read-only array that cannot be made writable again (its buffer is an immutable bytes object)."""
+    return np.frombuffer(a.tobytes(), a.dtype).reshape(a.shape)
 
 
-# The map and the signals of every scene that has none (a tracks-only decode: kemp-score's ground truth), shared and
-# read-only; valid by construction (tests/data/womd/test_tf_example.py validates them), so `Scene.validate` skips
-# them: ~35 us of checks and ~70 us of building empty arrays per scene, a quarter of a scenario's ground-truth read.
-# (Not validated here: that would run kernels at import, and compile read-only variants of them.)
-NO_MAP = MapFeatures.empty()
-_read_only(NO_MAP)
-NO_SIGNALS = TrafficSignals.empty()
-_read_only(NO_SIGNALS)
+def _frozen_ragged() -> Ragged:
+    return Ragged(_frozen(np.zeros(1, np.int64)), _frozen(np.zeros(0, np.int64)))
+
+
+# The map and the signals of a tracks-only decode (kemp-score's ground truth: `decode_scenario(...,
+# tracks_only=True)`), shared by every such scene and read-only; valid by construction
+# (tests/data/womd/test_tf_example.py validates them), so `Scene.validate` skips them: ~35 us of checks and ~70 us
+# of building empty arrays per scene, a quarter of a scenario's ground-truth read. Not validated here: that would
+# run kernels at import. Only tracks-only scenes get them: a read-only array given to a kernel is another type
+# to numba, compiled once more, so the scenes the vectorizer sees keep writable arrays of their own.
+_NO_MAP_EMPTY = MapFeatures.empty()
+NO_MAP = MapFeatures(**{name: _frozen(getattr(_NO_MAP_EMPTY, name)) for name in (
+    "ids", "kind", "polyline_type", "point_offsets", "points", "speed_limit_mph", "lane_flags")},
+    entry_lanes=_frozen_ragged(), exit_lanes=_frozen_ragged(), controlled_lanes=_frozen_ragged())
+NO_SIGNALS = TrafficSignals(*(_frozen(a) for a in (TrafficSignals.empty().step, TrafficSignals.empty().lane_id,
+                                                   TrafficSignals.empty().state, TrafficSignals.empty().stop_point)))
 
 
 @dataclass(frozen=True, eq=False)

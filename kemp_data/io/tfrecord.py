@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Generator, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -157,7 +157,7 @@ def read_tfrecord(
     skip_corrupt: bool = False,
     stats: ReadStats | None = None,
     span: Span | None = None,
-) -> Iterator[Record]:
+) -> Generator[Record, None, None]:
     """Yield the records of a TFRecord file one at a time (constant memory: one record buffered).
 
     A bad CRC or a truncated record raises `TFRecordError` naming the file and the byte offset. With
@@ -294,3 +294,17 @@ def split_spans(offsets: list[int], size: int, pieces: int) -> list[Span]:
     cuts = [round(i * n / pieces) for i in range(pieces + 1)]
     bounds = [*offsets, size]
     return [Span(bounds[a], bounds[b], a, b - a) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+
+
+def file_spans(path: str | os.PathLike[str], *, pieces: int | None = None,
+               max_records: int | None = None) -> list[Span] | None:
+    """Cut a TFRecord file into consecutive record spans of nearly equal record counts, found by reading only
+    its record headers: at most `pieces` spans, or spans of at most `max_records` records. None when its framing
+    is not clean or it holds no record (read it whole: the reader's own error handling applies)."""
+    if (pieces is None) == (max_records is None):
+        raise ValueError("give pieces or max_records")
+    offsets = index_tfrecord(path)
+    if not offsets:
+        return None
+    n = pieces if pieces is not None else -(-len(offsets) // max(1, int(max_records or 1)))
+    return split_spans(offsets, input_size(as_input(path)), n)

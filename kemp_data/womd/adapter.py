@@ -6,6 +6,7 @@ Two decoders give identical scenes: "numba" (default; the wire-format decoder in
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -15,7 +16,7 @@ import numpy as np
 from google.protobuf.message import DecodeError
 
 from kemp_data.io.fs import InputPath, as_input
-from kemp_data.io.tfrecord import ReadStats, Span, read_tfrecord
+from kemp_data.io.tfrecord import ReadStats, Span, TFRecordError, read_tfrecord
 from kemp_data.jit import njit
 from kemp_data.scene import (
     NO_MAP,
@@ -110,7 +111,7 @@ def _tracks_from_flat(where: str, ids, types, nstates, f64, f32, valid, num_ts: 
 
 
 def _map_from_arrays(d: dict[str, Any]) -> MapFeatures:
-    """The map features of `_wire.decode_scenario_arrays`'s arrays (at least one feature)."""
+    """The map features of `_wire.decode_scenario_arrays`'s arrays."""
     kinds = d["map_kind"]
     keep = kinds != 0  # a feature with no oneof member carries no geometry
     npts = d["map_num_points"]
@@ -143,16 +144,17 @@ def _map_from_arrays(d: dict[str, Any]) -> MapFeatures:
     )
 
 
-def scene_from_arrays(d: dict[str, Any]) -> Scene:
-    """Build a Scene from the flat arrays of `_wire.decode_scenario_arrays`."""
+def scene_from_arrays(d: dict[str, Any], *, tracks_only: bool = False) -> Scene:
+    """Build a Scene from the flat arrays of `_wire.decode_scenario_arrays` (`tracks_only`: decoded without map
+    and signals; the scene then shares kemp_data.scene's read-only `NO_MAP` and `NO_SIGNALS`)."""
     sid = d["scenario_id"]
     where = f"scenario {sid!r}"
     tracks, t = _tracks_from_flat(where, d["track_id"], d["track_type"], d["track_num_states"], d["state_f64"],
                                   d["state_f32"], d["state_valid"], len(d["timestamps"]))
     timestamps = d["timestamps"] if len(d["timestamps"]) else np.arange(t, dtype=np.float64) * 0.1
 
-    mf = _map_from_arrays(d) if len(d["map_kind"]) else NO_MAP
-    signals = NO_SIGNALS if not len(d["lane_state_lane"]) else TrafficSignals(
+    mf = NO_MAP if tracks_only else _map_from_arrays(d)
+    signals = NO_SIGNALS if tracks_only else TrafficSignals(
         step=np.repeat(np.arange(len(d["dyn_num_lane_states"]), dtype=np.int32), d["dyn_num_lane_states"]),
         lane_id=d["lane_state_lane"],
         state=d["lane_state_state"].astype(np.int8),
@@ -174,7 +176,7 @@ def scene_from_arrays(d: dict[str, Any]) -> Scene:
     )
 
 
-def scene_from_proto(msg: Any) -> Scene:
+def scene_from_proto(msg: Any, *, tracks_only: bool = False) -> Scene:
     """Build a Scene from a parsed Scenario message by plain attribute access (the reference path)."""
     sid = msg.scenario_id
     if isinstance(sid, bytes):  # protobuf hands back a proto2 string that is not valid UTF-8 as bytes
@@ -253,8 +255,8 @@ def scene_from_proto(msg: Any) -> Scene:
         predict_difficulty=np.array([r.difficulty for r in msg.tracks_to_predict], np.int8),
         sdc_index=msg.sdc_track_index if msg.HasField("sdc_track_index") else -1,
         objects_of_interest=np.array(list(msg.objects_of_interest), np.int64),
-        map=mf,
-        signals=signals,
+        map=NO_MAP if tracks_only else mf,
+        signals=NO_SIGNALS if tracks_only else signals,
     )
 
 
@@ -274,17 +276,18 @@ def looks_like_tf_example(payload: bytes) -> bool:
 def decode_scenario(payload: bytes, decoder: Decoder = "numba", *, tracks_only: bool = False) -> Scene:
     """Decode one serialized Scenario. Raises ValueError (DecodeError, SceneError) on bad bytes.
 
-    `tracks_only` skips the map features and traffic signals (an empty map): what scoring needs, at a
-    fraction of the cost, since the map is most of a scenario's bytes.
+    `tracks_only` skips the map features and traffic signals (the scene's are kemp_data.scene's shared, read-only
+    `NO_MAP` and `NO_SIGNALS`): what scoring needs, at a fraction of the cost, since the map is most of a
+    scenario's bytes.
     """
     if decoder == "numba":
-        return scene_from_arrays(decode_scenario_arrays(payload, tracks_only))
+        return scene_from_arrays(decode_scenario_arrays(payload, tracks_only), tracks_only=tracks_only)
     if decoder == "protobuf":
         msg = parse_scenario(payload)
         if tracks_only:
             msg.ClearField("map_features")
             msg.ClearField("dynamic_map_states")
-        return scene_from_proto(msg)
+        return scene_from_proto(msg, tracks_only=tracks_only)
     raise ValueError(f"unknown decoder {decoder!r} (choose 'numba' or 'protobuf')")
 
 
@@ -295,6 +298,19 @@ class SceneRecord:
     offset: int  # byte offset of the record
     num_bytes: int  # payload size
     scene: Scene
+
+
+def _first_record_format(path: InputPath) -> str:
+    """"Scenario" or "tf.Example": what record 0 of a file holds ("" where it cannot be read: the reader of the
+    span that holds it reports why)."""
+    try:
+        with contextlib.closing(read_tfrecord(path)) as records:
+            first = next(records, None)
+    except TFRecordError:
+        return ""
+    if first is None:
+        return ""
+    return "tf.Example" if looks_like_tf_example(first.payload) else "Scenario"
 
 
 def read_womd_file(
@@ -312,10 +328,14 @@ def read_womd_file(
     naming the file, the record and its byte offset (with `skip_corrupt`, such records are skipped and
     counted in `stats.skipped`). `span` reads only part of the file (see `read_tfrecord`).
     Files of the tf.Example release are recognised and converted too (`kemp_data.womd.tf_example`);
-    `stats.payload_format` says which format a file held.
+    `stats.payload_format` says which format a file held. A file holds one format: a span after the first
+    record also reads record 0 to learn the file's (so a file that mixes the two is an error read whole or in
+    spans).
     """
     path = as_input(path)
     stats = stats if stats is not None else ReadStats()
+    if span is not None and span.first_record > 0 and not stats.payload_format:
+        stats.payload_format = _first_record_format(path)
     for rec in read_tfrecord(path, skip_corrupt=skip_corrupt, stats=stats, span=span):
         is_example = looks_like_tf_example(rec.payload)
         fmt = "tf.Example" if is_example else "Scenario"

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from kemp_data.io.fs import InputPath, input_size
+from kemp_data.io.fs import InputPath
 from kemp_data.io.patterns import WOMD_PATTERNS
 from kemp_data.io.stats import ReadStats
-from kemp_data.io.tfrecord import Span, index_tfrecord, split_spans
+from kemp_data.io.tfrecord import Span, file_spans
 from kemp_data.scene import Scene
 from kemp_data.womd.adapter import Decoder, read_womd_file
 
@@ -34,7 +33,4 @@ class WomdReader:
         """Cut the file into consecutive record spans of at most `max_records` records (of nearly equal
         counts), found by reading only the record headers; None when its framing is not clean (the file is
         then read whole, where the reader's own error handling applies)."""
-        offsets = index_tfrecord(path)
-        if not offsets:
-            return None
-        return split_spans(offsets, input_size(path), math.ceil(len(offsets) / max_records))
+        return file_spans(path, max_records=max_records)

@@ -4,7 +4,10 @@ The server is a fresh interpreter (it inherits none of the caller's threads) tha
 once, ``preload``, so every worker forked from it starts with them and with whatever their import loaded (the
 scoring workers' preload loads their numba kernels: `kemp_metrics.score.warmup`). Where the platform has no
 fork server, the workers are spawned and import the preload themselves. How many workers a run uses is
-`kemp_metrics.io.sources.decode_workers`.
+`kemp_metrics.io.sources.decode_workers`. The server never starts numba's threading layer (no parallel
+kernel runs in it: a forked child of a process whose OpenMP threads ran aborts in its first parallel loop);
+the threads it does have belong to libraries that handle fork themselves (OpenBLAS's, and jemalloc's
+background thread once pyarrow is imported).
 """
 
 from __future__ import annotations

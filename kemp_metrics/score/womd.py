@@ -87,7 +87,8 @@ def _difficulty(match: ScenarioMatch) -> np.ndarray:
 
 @dataclass
 class _Partial:
-    """What one unit of ground truth (a raw file or a shard folder) gave; small, so it travels back cheaply."""
+    """What one unit of ground truth (a raw file, a span of one, or a shard folder) gave; small, so it travels
+    back cheaply."""
 
     gt: list[tuple[str, str]] = field(default_factory=list)  # (scenario id, source) of every GT scenario
     found: list[int] = field(default_factory=list)  # predicted scenarios found
@@ -106,7 +107,7 @@ _LOADED: dict[str, tuple[PredictionSet, dict[str, int]]] = {}  # per process: ma
 class _SharedPredictions:
     """A PredictionSet saved as .npy files in a folder, memory-mapped by the worker processes.
 
-    Pickling it sends only the folder, so every raw file's task stays small and the workers share the
+    Pickling it sends only the folder, so every task stays small and the workers share the
     predictions' pages instead of each holding a copy. It is also the workers' scenario filter (``in``).
     """
 
@@ -140,7 +141,7 @@ class _SharedPredictions:
 class _Scorer:
     """Matches a stream of ground-truth scenarios to the predictions and evaluates them per unit, in chunks.
 
-    Runs where the ground truth is decoded (this process, or a worker process for each raw file): only the
+    Runs where the ground truth is decoded (this process, or a worker process per task): only the
     per-unit values come back. Evaluation stops as soon as an agent not in tracks_to_predict is seen (the
     result is an error anyway); matching goes on to count the problems. Pickled (for a worker), it carries
     the `_SharedPredictions` handle only.
@@ -268,9 +269,9 @@ def _merge(preds: PredictionSet, parts: Iterator[_Partial], progress: Callable[[
     total = _Partial()
     for part in parts:
         for sid, src in part.gt:
-            if sid in sources:
-                raise GroundTruthError(f"{src}: scenario {sid!r} appears twice in the ground truth "
-                                       f"(also in {sources[sid]})")
+            if sid in sources:  # (two spans of one file: the same words as one file read whole)
+                also = "" if sources[sid] == src else f" (also in {sources[sid]})"
+                raise GroundTruthError(f"{src}: scenario {sid!r} appears twice in the ground truth{also}")
             sources[sid] = src
         total.found += part.found
         total.unknown += part.unknown[: max(0, MAX_LISTED - len(total.unknown))]

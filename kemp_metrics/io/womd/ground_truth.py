@@ -22,9 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-from kemp_data.io.fs import input_size
 from kemp_data.io.pool import WorkerProcesses
-from kemp_data.io.tfrecord import Span, index_tfrecord, split_spans
+from kemp_data.io.tfrecord import Span, file_spans
 from kemp_data.shards.reader import ShardError
 from kemp_data.shards.tracks import ScenarioTracks, iter_scenario_tracks
 from kemp_data.womd import read_womd_file
@@ -60,7 +59,7 @@ class GroundTruthItem:
 
 
 # ------------------------------------------------------------------------------------------------
-# Streaming, in this process or in worker processes (one raw file per task)
+# Streaming, in this process or in worker processes (a raw file, or a span of one, per task)
 # ------------------------------------------------------------------------------------------------
 def _iter_womd_file(path: str, wanted: Container[str] | None, span: Span | None = None) -> Iterator[GroundTruthItem]:
     """Every scenario of one raw file (or of a span of its records); tracks only for the wanted ones (None: all)."""
@@ -103,18 +102,17 @@ def _work(consume: Callable, wanted: Container[str] | None, path: str, span: Spa
 TASKS_PER_WORKER = 4
 
 
-def _tasks(sources: Sequence[GroundTruthSource], workers: int) -> list[tuple[GroundTruthSource, Span | None]]:
-    """Each source with the span of it a task reads (None: the whole file, or a shard folder)."""
+def _tasks(sources: Sequence[GroundTruthSource], workers: int) -> Iterator[tuple[GroundTruthSource, Span | None]]:
+    """Each source with the span of it a task reads (None: the whole file, or a shard folder), in order; a file
+    is cut (its record headers read) only when its turn comes."""
     n_raw = sum(s.kind == RAW_KIND for s in sources)
     pieces = -(-TASKS_PER_WORKER * workers // n_raw) if n_raw else 1
-    tasks: list[tuple[GroundTruthSource, Span | None]] = []
     for src in sources:
-        offsets = index_tfrecord(src.path) if src.kind == RAW_KIND and pieces > 1 else None
-        if offsets is None:  # a shard folder, enough files, or framing to be read whole (the reader reports it)
-            tasks.append((src, None))
+        spans = file_spans(src.path, pieces=pieces) if src.kind == RAW_KIND and pieces > 1 else None
+        if spans is None:  # a shard folder, enough files, or framing to be read whole (the reader reports it)
+            yield src, None
         else:
-            tasks.extend((src, span) for span in split_spans(offsets, input_size(src.path), pieces))
-    return tasks
+            yield from ((src, span) for span in spans)
 
 
 def womd_workers(workers: int, preload: Sequence[str] = WORKER_PRELOAD) -> WorkerProcesses:
@@ -191,8 +189,8 @@ def iter_ground_truth(
 
     scenario_ids: the scenarios whose tracks are wanted; the others are still listed (with
         ``tracks=None``) so a caller can tell which scenarios the predictions miss.
-    workers: processes decoding raw files (1: in this process, one scenario at a time; more: whole
-        files are decoded ahead in workers, see `map_ground_truth`).
+    workers: processes decoding raw files (1: in this process, one scenario at a time; more: files, or
+        spans of them, are decoded ahead in workers, see `map_ground_truth`).
     """
     sources = resolve_ground_truth(paths)
     n_workers = decode_workers(raw_files(sources), workers)

@@ -103,6 +103,23 @@ def test_a_file_mixing_the_two_formats_is_an_error(example_file, real_womd, tmp_
         list(read_womd_file(mixed))
 
 
+def test_a_span_of_a_file_mixing_the_two_formats_is_an_error_too(example_file, real_womd, tmp_path) -> None:
+    """A reader of a later span of a file (kemp-score's workers, a conversion's --records-per-shard) learns the
+    file's format from its record 0: the mix is found whichever span holds the odd record."""
+    from kemp_data.io.tfrecord import file_spans
+
+    scenario = next(read_tfrecord(real_womd)).payload
+    example = next(read_tfrecord(example_file)).payload
+    for name, payloads, odd in (("example-first", [example, scenario], "Scenario"),
+                                ("scenario-first", [scenario, example], "tf.Example")):
+        mixed = tmp_path / f"{name}.tfrecord"
+        write_tfrecord(mixed, payloads)
+        first, second = file_spans(mixed, pieces=2)
+        assert len(list(read_womd_file(mixed, span=first))) == 1  # record 0 alone: one format
+        with pytest.raises(WomdFormatError, match=rf"{name}\.tfrecord: record 1 is a {odd} but earlier records"):
+            list(read_womd_file(mixed, span=second))
+
+
 def test_tracks_only_decode_equals_the_full_decode_without_the_map(real_womd) -> None:
     from kemp_data.womd.adapter import decode_scenario
 
@@ -117,20 +134,23 @@ def test_tracks_only_decode_equals_the_full_decode_without_the_map(real_womd) ->
         np.testing.assert_array_equal(lite.tracks_to_predict, full.tracks_to_predict)
 
 
-def test_scenes_without_a_map_share_one_validated_read_only_empty_map(real_womd) -> None:
-    """A tracks-only decode (kemp-score's ground truth) builds and checks no empty map or signals per scene: it
-    shares kemp_data.scene's, which are read-only; a scene with a map still has its own, checked."""
+def test_tracks_only_scenes_share_one_validated_read_only_empty_map(real_womd) -> None:
+    """A tracks-only decode (kemp-score's ground truth), with either decoder, builds and checks no empty map or
+    signals per scene: it shares kemp_data.scene's, read-only for good; every other decode has arrays of its
+    own, writable (a read-only array is another type to numba's kernels: the vectorizer would compile again)."""
     from kemp_data.scene import NO_MAP, NO_SIGNALS
     from kemp_data.womd.adapter import decode_scenario
 
     payload = next(read_tfrecord(real_womd)).payload
-    lite = decode_scenario(payload, "numba", tracks_only=True)
-    assert lite.map is NO_MAP and lite.signals is NO_SIGNALS
+    for decoder in ("numba", "protobuf"):
+        lite = decode_scenario(payload, decoder, tracks_only=True)
+        assert lite.map is NO_MAP and lite.signals is NO_SIGNALS
+        full = decode_scenario(payload, decoder)
+        assert full.map is not NO_MAP and full.signals is not NO_SIGNALS and full.map.num_features > 0
+        assert full.map.points.flags.writeable and full.signals.step.flags.writeable
     NO_MAP.validate("the empty map")  # what Scene.validate skips for them
     NO_SIGNALS.validate("the empty signals", 1)
     with pytest.raises(ValueError, match="read-only"):
         NO_MAP.points[...] = 0
-    with pytest.raises(ValueError, match="read-only"):
-        NO_SIGNALS.step[...] = 0
-    full = decode_scenario(payload, "numba")
-    assert full.map is not NO_MAP and full.map.num_features > 0 and full.signals is not NO_SIGNALS
+    with pytest.raises(ValueError, match="WRITEABLE"):
+        NO_SIGNALS.step.flags.writeable = True

@@ -181,15 +181,16 @@ def test_scenario_twice_in_the_ground_truth(base, synthetic_raw, synthetic_shard
 
 def test_scenario_twice_in_one_file_read_in_spans_by_workers(base, synthetic_raw, tmp_path):
     """With worker processes a file is read in spans (one record each here): a scenario repeated in another span
-    of the same file is still found, and named with the file."""
+    of the same file is still found, in the words of the file read whole."""
     from kemp_data.womd.synthetic import write_synthetic_file
 
     _, path = base
     twice = tmp_path / "twice.tfrecord"
     write_synthetic_file(twice, [10, 11, 12, 13, 10], num_tracks=30, num_map_points=400)
-    with pytest.raises(GroundTruthError, match=rf"{twice}: scenario 'synth00000000010' appears twice in the "
-                                               rf"ground truth \(also in {twice}\)"):
-        score_womd(path, [twice, synthetic_raw[1]], workers=2)
+    for workers in (1, 2):
+        with pytest.raises(GroundTruthError) as err:
+            score_womd(path, [twice, synthetic_raw[1]], workers=workers)
+        assert str(err.value) == f"{twice}: scenario 'synth00000000010' appears twice in the ground truth"
 
 
 def test_bad_ground_truth_paths(base, tmp_path):

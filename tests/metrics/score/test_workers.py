@@ -128,7 +128,7 @@ def test_few_raw_files_are_cut_into_spans_so_that_the_workers_finish_together(sy
     from kemp_metrics.io.womd.sources import resolve_ground_truth
 
     sources = resolve_ground_truth([synthetic_raw[0], synthetic_shards, synthetic_raw[1]])
-    tasks = _tasks(sources, workers=2)
+    tasks = list(_tasks(sources, workers=2))
     # 2 files for 2 workers: each file in ceil(4 * 2 / 2) = 4 spans (one record each here), the shards whole
     assert [(t[0].kind, t[1] is None) for t in tasks] == [("womd-tfrecord", False)] * 4 + [("shards", True)] + [
         ("womd-tfrecord", False)] * 4
@@ -136,7 +136,7 @@ def test_few_raw_files_are_cut_into_spans_so_that_the_workers_finish_together(sy
         spans = [span for src, span in tasks if src.path == path]
         assert [s.first_record for s in spans] == [0, 1, 2, 3] and all(s.records == 1 for s in spans)
         assert [s.start for s in spans] == index_tfrecord(path)
-    assert len(_tasks(resolve_ground_truth(synthetic_raw), workers=1)) == 4  # 1 worker: 2 spans of each file
+    assert len(list(_tasks(resolve_ground_truth(synthetic_raw), workers=1))) == 4  # 1 worker: 2 spans of each file
     enough = []
     for i in range(TASKS_PER_WORKER):
         enough.append(tmp_path / f"copy-{i}.tfrecord")
