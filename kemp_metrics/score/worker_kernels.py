@@ -3,8 +3,8 @@
 The fork server imports it once (`kemp_metrics.score.workers.PRELOAD`), so every worker forked from it starts
 with scoring's modules imported and its kernels loaded (`kemp_metrics.score.warmup.load_worker_kernels`)
 instead of each worker importing and loading them itself. It also makes the server leave without the
-interpreter's teardown (of numba, LLVM and numpy's threads: 1-2 s of CPU after kemp-score has exited, measured
-by `bench/bench_womd_score.py`'s process samples). Nothing else imports it.
+interpreter's teardown (of numba, LLVM and numpy's threads), which otherwise ran on for a second or two after
+kemp-score had exited. Nothing else imports it.
 """
 
 from __future__ import annotations
