@@ -69,6 +69,8 @@ import signal, sys
 from kemp_data.io.pool import WorkerProcesses, start_context
 
 if __name__ == "__main__":
+    # Python's own handler, whatever this test was started with (a background job of a shell ignores SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     with WorkerProcesses(2, context=start_context(sys.argv[1]), warm=True) as pool:
         seen = {pool.submit(signal.getsignal, signal.SIGINT).result(timeout=60) for _ in range(4)}
     print(seen == {signal.SIG_IGN}, signal.getsignal(signal.SIGINT) is signal.default_int_handler)
