@@ -46,15 +46,29 @@ def test_the_early_start_imports_no_numba_and_no_arrow():
 
 
 START_EARLY = """
-import os, sys
+import os, sys, time
 from kemp_metrics.score.workers import start_early
+
+def server_running():
+    pid = os.getpid()
+    tasks = os.listdir(f"/proc/{pid}/task")
+    children = [c for t in tasks for c in open(f"/proc/{pid}/task/{t}/children").read().split()]
+    commands = []
+    for c in children:
+        try:
+            commands.append(open(f"/proc/{c}/cmdline").read().replace(chr(0), " "))
+        except FileNotFoundError:
+            pass
+    return any("multiprocessing.forkserver" in c for c in commands)
 
 workers = None if sys.argv[1] == "default" else int(sys.argv[1])
 started = start_early(sys.argv[2:], workers)
-pid = os.getpid()
-children = [c for t in os.listdir(f"/proc/{pid}/task") for c in open(f"/proc/{pid}/task/{t}/children").read().split()]
-commands = [open(f"/proc/{c}/cmdline").read().replace(chr(0), " ") for c in children]
-print(started, any("multiprocessing.forkserver" in c for c in commands))
+deadline = time.monotonic() + (30 if started else 0.5)  # a child shows the server's command line once it has exec'd
+found = server_running()
+while not found and time.monotonic() < deadline:
+    time.sleep(0.02)
+    found = server_running()
+print(started, found)
 """
 
 
