@@ -423,8 +423,8 @@ def _frozen_ragged() -> Ragged:
 
 # The map and the signals of a tracks-only decode (kemp-score's ground truth: `decode_scenario(...,
 # tracks_only=True)`), shared by every such scene and read-only; valid by construction
-# (tests/data/womd/test_tf_example.py validates them), so `Scene.validate` skips them: ~35 us of checks and ~70 us
-# of building empty arrays per scene, a quarter of a scenario's ground-truth read. Not validated here: that would
+# (tests/data/womd/test_tf_example.py validates them), so `Scene.validate` skips them: no empty arrays built and
+# checked per scene (docs/benchmarks.md: the ground-truth read's time per scenario). Not validated here: that would
 # run kernels at import. Only tracks-only scenes get them: a read-only array given to a kernel is another type
 # to numba, compiled once more, so the scenes the vectorizer sees keep writable arrays of their own.
 _NO_MAP_EMPTY = MapFeatures.empty()
