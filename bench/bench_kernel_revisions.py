@@ -1,40 +1,31 @@
-"""The numba kernels of this checkout against the same files at another git revision, side by side.
+"""The numba kernels of this checkout against another git revision's, side by side: speed and compile time.
 
-For refactoring a kernel without slowing it: `kemp_metrics/womd/_kernels.py` (`evaluate_units`, per-unit WOMD
-metrics) and `kemp_data/womd/_wire.py` (the Scenario wire decoder). Each measurement runs in a fresh process
-(a module loaded twice in one process shares numba's and the CPU's state in ways that skew the second),
-the two revisions alternate round by round, and the best of each is reported, with the results' checksums
-(which must agree). One thread each. The revision's kernel file replaces this checkout's, so its callers must
-call it the same way (a change of a kernel's signature is compared by running --child in each checkout).
+For changing a kernel without slowing it: `evaluate_units` (per-unit WOMD metrics, through
+`kemp_metrics.womd.evaluate_units`) and the wire decoder (`kemp_data.womd._wire.decode_scenario_arrays`). Each
+measurement runs in a fresh process that imports its tree's own code (the revision in a temporary worktree),
+so a kernel whose signature changed is compared through the same public call; the trees alternate round by
+round, and the best of each is reported, with the results' checksums (which must agree). Each process has an
+empty numba cache, so its first call compiles: that call's time is the "compile s" column (the kernel and its
+callees, with numba's and the module's imports beside it: the same for both trees). ``--threads N`` runs each
+with NUMBA_NUM_THREADS=N (numba's parallel kernels of older revisions and kemp's `run_split` both read it);
+several values give a row each.
 
-    python bench/bench_kernel_revisions.py --rev HEAD~1 --rounds 3
+    python bench/bench_kernel_revisions.py --rev HEAD~1 --rounds 3 [--threads 1 2]
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
+import os
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-KERNELS = {
-    "evaluate_units": ("kemp_metrics/womd/_kernels.py", "kemp_metrics.womd._kernels"),
-    "wire decoder": ("kemp_data/womd/_wire.py", "kemp_data.womd._wire"),
-}
+from _revs import REPO, revision_trees, tree_env
 
-
-def _inject(module: str, path: str) -> None:
-    """Make `module` the file at `path` (an older revision) before anything imports it."""
-    spec = importlib.util.spec_from_file_location(module, path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[module] = mod
-    spec.loader.exec_module(mod)
+KERNELS = ("evaluate_units", "wire decoder")
 
 
 def _pooled(num_scenarios: int, seed: int = 0):
@@ -66,31 +57,35 @@ def _pooled(num_scenarios: int, seed: int = 0):
     return gt, preds
 
 
-def _child(kernel: str, old_file: str | None) -> dict:
-    sys.path.insert(0, str(REPO))
-    if old_file is not None:
-        _inject(KERNELS[kernel][1], old_file)
-    import numba
+def _child(kernel: str, tree: str) -> dict:
+    sys.path.insert(0, tree)
     import numpy as np
 
-    numba.set_num_threads(1)
+    import kemp_data
+
+    assert kemp_data.__file__.startswith(tree), kemp_data.__file__
     if kernel == "evaluate_units":
         from kemp_metrics.womd import MotionMetricsConfig, evaluate_units
 
         gt, preds = _pooled(400)
         cfg = MotionMetricsConfig()
-        evaluate_units(gt, preds, cfg)  # compile / load the cache outside the timing
+        t = time.perf_counter()
+        evaluate_units(gt, preds, cfg)  # compiles (an empty cache), outside the timing
+        compile_s = time.perf_counter() - t
         best = float("inf")
         for _ in range(5):
             t = time.perf_counter()
             ev = evaluate_units(gt, preds, cfg)
             best = min(best, time.perf_counter() - t)
-        return {"rate": preds.num_units / best, "unit": "units/s",
+        return {"rate": preds.num_units / best, "unit": "units/s", "compile_s": compile_s,
                 "checksum": float(np.nansum(ev.per_object.min_ade) + np.nansum(ev.per_object.miss))}
     from kemp_data.io.tfrecord import read_tfrecord
     from kemp_data.womd._wire import decode_scenario_arrays
 
     payloads = [r.payload for f in sorted((REPO / "fixtures" / "womd").glob("*.tfrecord-*")) for r in read_tfrecord(f)]
+    t = time.perf_counter()
+    decode_scenario_arrays(payloads[0])
+    compile_s = time.perf_counter() - t
     for p in payloads:
         decode_scenario_arrays(p)
     best = float("inf")
@@ -102,39 +97,44 @@ def _child(kernel: str, old_file: str | None) -> dict:
         best = min(best, time.perf_counter() - t)
     check = sum(float(np.nansum(v)) for p in payloads for v in decode_scenario_arrays(p).values()
                 if isinstance(v, np.ndarray) and v.dtype.kind in "fiu")
-    return {"rate": 10 * sum(map(len, payloads)) / 1e6 / best, "unit": "MB/s", "checksum": check}
+    return {"rate": 10 * sum(map(len, payloads)) / 1e6 / best, "unit": "MB/s", "compile_s": compile_s,
+            "checksum": check}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rev", default="HEAD~1", help="the git revision to compare with (default HEAD~1)")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--child", nargs=2, metavar=("KERNEL", "OLD_FILE"), help=argparse.SUPPRESS)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1], help="NUMBA_NUM_THREADS of each run (default 1)")
+    ap.add_argument("--kernel", choices=KERNELS, action="append", help="only this kernel (default both)")
+    ap.add_argument("--child", nargs=2, metavar=("KERNEL", "TREE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        kernel, old = args.child
-        print(json.dumps(_child(kernel, None if old == "-" else old)))
+        print(json.dumps(_child(*args.child)))
         return 0
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for kernel, (rel, _) in KERNELS.items():
-            old = Path(tmp) / kernel.replace(" ", "_") / Path(rel).name
-            old.parent.mkdir()
-            old.write_bytes(subprocess.run(["git", "show", f"{args.rev}:{rel}"], cwd=REPO, check=True,
-                                           capture_output=True).stdout)
-            runs: dict[str, list[dict]] = {"this checkout": [], args.rev: []}
-            for _ in range(args.rounds):
-                for name, path in (("this checkout", "-"), (args.rev, str(old))):
-                    out = subprocess.run([sys.executable, __file__, "--child", kernel, path], check=True,
-                                         capture_output=True, text=True).stdout
-                    runs[name].append(json.loads(out.strip().splitlines()[-1]))
-            for name, rs in runs.items():
-                rows.append((kernel, name, max(r["rate"] for r in rs), rs[0]["unit"],
-                             " / ".join(f"{r['rate']:.0f}" for r in rs), {r["checksum"] for r in rs}))
-    print("| kernel | code | best | every round | checksum |")
-    print("|---|---|---:|---|---|")
-    for kernel, name, best, unit, every, checks in rows:
-        print(f"| {kernel} | {name} | {best:,.0f} {unit} | {every} | {', '.join(f'{c:.6g}' for c in checks)} |")
+    with revision_trees(args.rev, "kemp-kernel-rev-") as (work, trees):
+        for kernel in args.kernel or KERNELS:
+            for threads in args.threads:
+                runs: dict[str, list[dict]] = {name: [] for name in trees}
+                for r in range(args.rounds):
+                    for name, tree in trees.items():
+                        cache = tempfile.mkdtemp(prefix=f"cache-{r}-", dir=work)
+                        env = tree_env(tree, NUMBA_CACHE_DIR=cache, NUMBA_NUM_THREADS=str(threads))
+                        out = subprocess.run([sys.executable, __file__, "--child", kernel, str(tree)], env=env,
+                                             cwd=tree, check=True, capture_output=True, text=True).stdout
+                        runs[name].append(json.loads(out.strip().splitlines()[-1]))
+                for name, rs in runs.items():
+                    rows.append((kernel, threads, name, max(r["rate"] for r in rs), rs[0]["unit"],
+                                 " / ".join(f"{r['rate']:.0f}" for r in rs),
+                                 min(r["compile_s"] for r in rs), " / ".join(f"{r['compile_s']:.2f}" for r in rs),
+                                 {r["checksum"] for r in rs}))
+    print(f"{args.rounds} rounds interleaved; {os.cpu_count()} CPUs")
+    print("| kernel | threads | code | best | every round | compile s, best | every round | checksum |")
+    print("|---|---:|---|---:|---|---:|---|---|")
+    for kernel, threads, name, best, unit, every, comp, comps, checks in rows:
+        print(f"| {kernel} | {threads} | {name} | {best:,.0f} {unit} | {every} | {comp:.2f} | {comps} | "
+              f"{', '.join(f'{c:.6g}' for c in checks)} |")
     return 0
 
 

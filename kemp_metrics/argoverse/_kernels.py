@@ -10,15 +10,10 @@ left to right.
 from __future__ import annotations
 
 import math
-from functools import partial
 
-import numba as nb
 import numpy as np
 
 from kemp_data.jit import njit
-
-# The house decorator: same options everywhere.
-njit_parallel = partial(njit, parallel=True)
 
 
 @njit
@@ -74,16 +69,16 @@ def masked_ade(traj, u, s, gt, valid, g, horizon):
     return acc / n
 
 
-@njit_parallel
-def single_agent(traj, gt, valid, probs, has_probs, num_modes, k, horizon, best_mode, ade, fde, p_best):
-    """Per agent u: the best of the top-min(k, m) modes by FDE (strict <, first wins), its ADE and FDE,
+@njit(nogil=True)
+def single_agent(traj, gt, valid, probs, has_probs, num_modes, k, horizon, best_mode, ade, fde, p_best, start,
+                 stop):
+    """Per agent u in start:stop: the best of the top-min(k, m) modes by FDE (strict <, first wins), its ADE and FDE,
     and its probability renormalised over the kept modes (spec §2.2 steps 1-6).
 
     traj (U, M, T, 2), gt (U, T, 2), valid (U, T); FDE is taken at the last valid step below `horizon`
     and ADE averages the valid steps (every step is valid in the official setting).
     """
-    n_units = traj.shape[0]
-    for u in nb.prange(n_units):
+    for u in range(start, stop):
         m = num_modes[u]
         n = min(k, m)
         order = np.empty(m, np.int64)
@@ -103,11 +98,12 @@ def single_agent(traj, gt, valid, probs, has_probs, num_modes, k, horizon, best_
         p_best[u] = _renormalised(probs, u, order, n, s) if has_probs else np.nan
 
 
-@njit_parallel
-def trajectory_errors(traj, gt, valid, num_modes, horizon, ade, fde):
-    """(U, M) ADE and FDE of every mode slot (NaN past num_modes); av2's compute_ade / compute_fde."""
-    n_units, n_modes = traj.shape[0], traj.shape[1]
-    for u in nb.prange(n_units):
+@njit(nogil=True)
+def trajectory_errors(traj, gt, valid, num_modes, horizon, ade, fde, start, stop):
+    """(U, M) ADE and FDE of every mode slot (NaN past num_modes) of the agents start:stop; av2's compute_ade /
+    compute_fde."""
+    n_modes = traj.shape[1]
+    for u in range(start, stop):
         last = last_valid(valid, u, horizon)
         for s in range(n_modes):
             if s < num_modes[u]:
@@ -121,14 +117,14 @@ def trajectory_errors(traj, gt, valid, num_modes, horizon, ade, fde):
 # ------------------------------------------------------------------------------------------------
 # Drivable-area compliance (spec §2.3): the first min(k, m) modes in list order, all points drivable
 # ------------------------------------------------------------------------------------------------
-@njit_parallel
-def raster_compliance(traj, units, num_modes, k, drivable, rot, trans, out):
+@njit(nogil=True)
+def raster_compliance(traj, units, num_modes, k, drivable, rot, trans, out, start, stop):
     """argoverse-api `get_raster_layer_points_boolean` per point: round the city x, y (half to even, as
     np.round), apply image_T_city, truncate to int64; valid iff 0 < col < W and 0 < row < H; drivable[row, col].
-    out[g] = compliant / n for agent units[g]."""
+    out[g] = compliant / n for agent units[g], g in start:stop."""
     h, w = drivable.shape
     n_points = traj.shape[2]
-    for g in nb.prange(units.shape[0]):
+    for g in range(start, stop):
         u = units[g]
         n = min(k, num_modes[u])
         good = 0
@@ -161,11 +157,12 @@ def in_ring(points, start, stop, x, y):
     return inside
 
 
-@njit_parallel
-def polygon_compliance(traj, units, num_modes, k, unit_set, set_offsets, ring_offsets, ring_box, points, out):
+@njit(nogil=True)
+def polygon_compliance(traj, units, num_modes, k, unit_set, set_offsets, ring_offsets, ring_box, points, out, start,
+                       stop):
     """As raster_compliance, with 'drivable' = inside any ring of the agent's polygon set."""
     n_points = traj.shape[2]
-    for g in nb.prange(units.shape[0]):
+    for g in range(start, stop):
         u = units[g]
         n = min(k, num_modes[u])
         s = unit_set[u]
@@ -194,15 +191,14 @@ def polygon_compliance(traj, units, num_modes, k, unit_set, set_offsets, ring_of
 # ------------------------------------------------------------------------------------------------
 # Multi-world (spec §4.1, §4.3): one world = one joint future of all scored actors of a scenario
 # ------------------------------------------------------------------------------------------------
-@njit_parallel
+@njit(nogil=True)
 def multi_world(traj, gt, valid, probs, has_probs, num_worlds, offsets, k, horizon, collision_threshold,
-                best_world, world_ade, world_fde, p_best, actor_ade, actor_fde, actor_collided):
-    """Per scenario s (actors offsets[s]:offsets[s + 1]): among the top-min(k, W_s) worlds, the one with the
-    lowest mean FDE over actors (strict <, first wins); its mean ADE and FDE, renormalised probability, and
-    per actor ADE, FDE and collision (distance < threshold to another actor at the same step, av2's
-    compute_world_collisions) in that world."""
-    n_scen = offsets.shape[0] - 1
-    for s in nb.prange(n_scen):
+                best_world, world_ade, world_fde, p_best, actor_ade, actor_fde, actor_collided, start, stop):
+    """Per scenario s in start:stop (actors offsets[s]:offsets[s + 1]): among the top-min(k, W_s) worlds, the
+    one with the lowest mean FDE over actors (strict <, first wins); its mean ADE and FDE, renormalised
+    probability, and per actor ADE, FDE and collision (distance < threshold to another actor at the same step,
+    av2's compute_world_collisions) in that world."""
+    for s in range(start, stop):
         a0, a1 = offsets[s], offsets[s + 1]
         m = num_worlds[s]
         n = min(k, m)

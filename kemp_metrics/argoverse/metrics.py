@@ -15,9 +15,11 @@ each of its actors, with one probability per (scenario, world).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
+from kemp_data.jit import run_split
 from kemp_metrics.argoverse import _kernels as K
 from kemp_metrics.argoverse.config import ForecastingConfig
 from kemp_metrics.argoverse.reference import point_in_polygon
@@ -247,8 +249,9 @@ class DrivableRasters:
                 continue
             part = np.empty(units.size)
             se2 = raster.image_T_city
-            K.raster_compliance(forecasts.trajectories, units, forecasts.num_modes, k, raster.drivable,
-                                np.ascontiguousarray(se2[:2, :2]), np.ascontiguousarray(se2[:2, 2]), part)
+            rot, trans = np.ascontiguousarray(se2[:2, :2]), np.ascontiguousarray(se2[:2, 2])
+            run_split(partial(K.raster_compliance, forecasts.trajectories, units, forecasts.num_modes, k,
+                              raster.drivable, rot, trans, part), units.size)
             out[units] = part
         return out
 
@@ -306,8 +309,9 @@ class DrivablePolygons:
     def compliance(self, forecasts: Forecasts, k: int) -> np.ndarray:
         _check_units(self.unit_set, forecasts)
         out = np.empty(forecasts.num_agents)
-        K.polygon_compliance(forecasts.trajectories, np.arange(forecasts.num_agents), forecasts.num_modes, k,
-                             self.unit_set, self.set_offsets, self.ring_offsets, self.ring_box, self.points, out)
+        run_split(partial(K.polygon_compliance, forecasts.trajectories, np.arange(forecasts.num_agents),
+                          forecasts.num_modes, k, self.unit_set, self.set_offsets, self.ring_offsets, self.ring_box,
+                          self.points, out), forecasts.num_agents)
         return out
 
 
@@ -402,8 +406,8 @@ def trajectory_errors(forecasts: Forecasts, ground_truth: GroundTruthFutures,
     _check_pair(forecasts.num_steps, ground_truth, forecasts.num_agents, horizon)
     ade = np.empty(forecasts.trajectories.shape[:2])
     fde = np.empty_like(ade)
-    K.trajectory_errors(forecasts.trajectories, ground_truth.trajectories, ground_truth.valid, forecasts.num_modes,
-                        horizon, ade, fde)
+    run_split(partial(K.trajectory_errors, forecasts.trajectories, ground_truth.trajectories, ground_truth.valid,
+                      forecasts.num_modes, horizon, ade, fde), forecasts.num_agents)
     return ade, fde
 
 
@@ -438,8 +442,8 @@ def compute_forecasting_metrics(
     for k in config.ks:
         best = np.empty(u, np.int64)
         ade, fde, p = np.empty(u), np.empty(u), np.empty(u)
-        K.single_agent(forecasts.trajectories, ground_truth.trajectories, ground_truth.valid, probs, has_probs,
-                       forecasts.num_modes, k, horizon, best, ade, fde, p)
+        run_split(partial(K.single_agent, forecasts.trajectories, ground_truth.trajectories, ground_truth.valid,
+                          probs, has_probs, forecasts.num_modes, k, horizon, best, ade, fde, p), u)
         miss = fde > config.miss_threshold_m
         with np.errstate(divide="ignore"):
             penalty = np.minimum(-np.log(p), clip)  # p* = 0 gives -ln 0 = inf, clipped
@@ -602,9 +606,9 @@ def compute_multi_world_metrics(
         best = np.empty(s, np.int64)
         w_ade, w_fde, p = np.empty(s), np.empty(s), np.empty(s)
         a_ade, a_fde, a_col = np.empty(a), np.empty(a), np.empty(a, np.bool_)
-        K.multi_world(forecasts.trajectories, ground_truth.trajectories, ground_truth.valid, probs, has_probs,
-                      forecasts.num_worlds, forecasts.scenario_offsets, k, horizon, config.collision_threshold_m,
-                      best, w_ade, w_fde, p, a_ade, a_fde, a_col)
+        run_split(partial(K.multi_world, forecasts.trajectories, ground_truth.trajectories, ground_truth.valid,
+                          probs, has_probs, forecasts.num_worlds, forecasts.scenario_offsets, k, horizon,
+                          config.collision_threshold_m, best, w_ade, w_fde, p, a_ade, a_fde, a_col), s)
         brier = w_fde + (1.0 - p) ** 2
         miss = a_fde > config.miss_threshold_m
         per.append(PerScenarioWorldValues(k=k, best_world=best, min_ade=w_ade, min_fde=w_fde, probability=p,

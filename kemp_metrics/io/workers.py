@@ -4,10 +4,11 @@ The server is a fresh interpreter (it inherits none of the caller's threads) tha
 once, ``preload``, so every worker forked from it starts with them and with whatever their import loaded (the
 scoring workers' preload loads their numba kernels: `kemp_metrics.score.warmup`). Where the platform has no
 fork server, the workers are spawned and import the preload themselves. How many workers a run uses is
-`kemp_metrics.io.sources.decode_workers`. The server never starts numba's threading layer (no parallel
-kernel runs in it: a forked child of a process whose OpenMP threads ran aborts in its first parallel loop);
-the threads it does have belong to libraries that handle fork themselves (OpenBLAS's, and jemalloc's
-background thread once pyarrow is imported).
+`kemp_metrics.io.sources.decode_workers`. The server never starts numba's threading layer (kemp has no
+numba parallel kernel: `kemp_data.jit`; a forked child of a process whose OpenMP threads ran would abort in
+its first parallel loop); the threads it does have belong to libraries that handle fork themselves
+(OpenBLAS's, and jemalloc's background thread once pyarrow is imported). Each worker splits no kernel over
+threads (`kemp_data.jit.set_kernel_threads(1)`): the workers already fill the machine.
 """
 
 from __future__ import annotations
@@ -16,11 +17,10 @@ import atexit
 import importlib
 from collections.abc import Sequence
 
-import numba
-
 from kemp_data.io.memory import keep_freed_memory
 from kemp_data.io.pool import WorkerProcesses, start_context
 from kemp_data.io.process import exit_now
+from kemp_data.jit import set_kernel_threads
 
 __all__ = ["worker_processes"]
 
@@ -33,7 +33,7 @@ def _exit_now() -> None:
 
 
 def _init_worker(preload: Sequence[str]) -> None:
-    numba.set_num_threads(1)  # one core per worker process: the workers already fill the machine
+    set_kernel_threads(1)  # one core per worker process: the workers already fill the machine
     keep_freed_memory()  # a kemp worker process: malloc keeps its freed blocks (kemp_data.io.memory)
     for name in preload:  # already there when forked from the server; a spawned worker imports them here
         importlib.import_module(name)

@@ -17,6 +17,7 @@ from kemp_data.womd.synthetic import warm_up_payload
 from kemp_metrics.io.womd.predictions import PredictionSet
 from kemp_metrics.score.womd import match_scenario, to_metric_inputs
 from kemp_metrics.womd import MotionMetricsConfig, aggregate_units, evaluate_units
+from kemp_metrics.womd.metrics import kernels_in_cache
 
 __all__ = ["load_worker_kernels", "warm_scoring"]
 
@@ -24,7 +25,7 @@ __all__ = ["load_worker_kernels", "warm_scoring"]
 def warm_scoring(decoder: Decoder, *, evaluate: bool) -> None:
     """Decode a synthetic scenario (tracks only, with `decoder`), reduce it to its tracks, match a perfect
     prediction of its targets and pool it into the metrics' inputs; with `evaluate`, evaluate and aggregate it
-    too (the metrics' kernels; evaluation is a parallel kernel)."""
+    too (the metrics' kernels)."""
     tracks = ScenarioTracks.from_scene(decode_scenario(warm_up_payload(2), decoder, tracks_only=True))
     rows = tracks.tracks_to_predict
     future = tracks.states[rows][:, 15::5, :2].astype(np.float32)  # (U, 16, 2): a perfect prediction
@@ -42,16 +43,17 @@ def warm_scoring(decoder: Decoder, *, evaluate: bool) -> None:
 
 
 def load_worker_kernels() -> bool:
-    """In the decode workers' fork server: load the kernels a worker runs before its first evaluation (the wire
-    decoder's tracks-only variant, the Scene checks, the tracks) from numba's cache. Only where the decoder is
-    cached (on a first run the workers compile, as without the server), and never a parallel kernel: numba's
-    threading layer must not start in a process that forks (evaluation's kernel loads in each worker). Never
-    raises (a failure here would stop the server, and with it every worker; the work itself then meets and
-    reports any real problem): returns whether the kernels were loaded."""
+    """In the decode workers' fork server: load the kernels a worker runs (the wire decoder's tracks-only
+    variant, the Scene checks, the tracks, evaluation and aggregation) from numba's cache, so that each worker
+    forked from it starts with them. Only what is in the cache: nothing where the decoder is not (on a first run
+    the workers compile, as without the server), evaluation only where its kernel is. None of them is a numba
+    parallel kernel (`kemp_data.jit`), so numba's threading layer, which must not start in a process that forks,
+    never does. Never raises (a failure here would stop the server, and with it every worker; the work itself
+    then meets and reports any real problem): returns whether the kernels were loaded."""
     if not decoder_in_cache():
         return False
     try:
-        warm_scoring("numba", evaluate=False)
+        warm_scoring("numba", evaluate=kernels_in_cache())
     except Exception:  # only a head start: see the docstring
         return False
     return True

@@ -9,15 +9,10 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
-from functools import partial
 
-import numba as nb
 import numpy as np
 
 from kemp_data.jit import njit
-
-# The house decorator: same options everywhere.
-njit_parallel = partial(njit, parallel=True)
 
 F32 = np.float32
 _PI_6_F32 = np.float32(math.pi / 6.0)
@@ -83,12 +78,11 @@ def classify_one(states, valid, row, h, current_rules):
     return 4 if dx < u_turn_lon_m else 5  # LEFT_U_TURN / LEFT_TURN
 
 
-@njit_parallel
-def classify_rows(states, valid, rows, h, current_rules):
-    out = np.empty(rows.shape[0], dtype=np.int8)
-    for i in nb.prange(rows.shape[0]):
+@njit(nogil=True)
+def classify_rows(states, valid, rows, h, current_rules, out, start, stop):
+    """out[i] = the trajectory type of track rows[i], for i in start:stop (`kemp_data.jit.run_split` ranges)."""
+    for i in range(start, stop):
         out[i] = classify_one(states, valid, rows[i], h, current_rules)
-    return out
 
 
 @njit
@@ -412,10 +406,11 @@ UnitValues = namedtuple("UnitValues", ["min_ade", "ade_mode", "min_fde", "fde_mo
                                        "overlap", "overlap_mode", "hard", "soft", "ap_defined"])
 
 
-@njit_parallel
-def evaluate_units(tracks, units, rules, values):
-    """Every per-unit value, one unit per parallel iteration: displacement and miss (`displacement_at_step`),
-    the mAP codes (`ap_codes`) at each measurement step, and the overlap of the most confident mode.
+@njit(nogil=True)
+def evaluate_units(tracks, units, rules, values, start, stop):
+    """Every per-unit value of the units start:stop (`kemp_data.jit.run_split` ranges): displacement and miss
+    (`displacement_at_step`), the mAP codes (`ap_codes`) at each measurement step, and the overlap of the most
+    confident mode.
 
     tracks: `TrackArrays` of the pooled ground truth; units: `UnitArrays` (each unit's GT rows, its scenario's
     row range c0:c1, trajectories, scores, number of modes); rules: `StepRules` (measurement steps, miss
@@ -432,12 +427,11 @@ def evaluate_units(tracks, units, rules, values):
                                                               values.fde_mode, values.miss, values.match_mode)
     overlap, overlap_mode, hard, soft, ap_defined = (values.overlap, values.overlap_mode, values.hard, values.soft,
                                                      values.ap_defined)
-    n_units = unit_rows.shape[0]
     n_steps = msteps.shape[0]
     last_step = np.int64(0)  # not the literal 0: numba would compile first_overlap_step for it as well
     for j in range(n_steps):
         last_step = max(last_step, msteps[j])
-    for u in nb.prange(n_units):
+    for u in range(start, stop):
         kk = min(num_modes[u], k_max)
         scale = unit_speed_scales(states, unit_rows[u], h, speed_lo, speed_hi, scale_lo, scale_hi)
         order = modes_by_confidence(scores[u], kk)

@@ -9,15 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import Literal
 
 import numpy as np
 
-from kemp_data.jit import in_cache
+from kemp_data.jit import in_cache, run_split
 from kemp_metrics.errors import GroundTruthError, PredictionError
 from kemp_metrics.womd import _kernels, reference
 from kemp_metrics.womd.config import MotionMetricsConfig
-from kemp_metrics.womd.trajectory_type import TRAJECTORY_PRIORITY, TrajectoryType
+from kemp_metrics.womd.trajectory_type import TRAJECTORY_PRIORITY, TrajectoryType, classify_track_rows
 from kemp_metrics.womd.types import (
     BREAKDOWN_TYPES,
     METRIC_NAMES,
@@ -147,18 +148,16 @@ def _evaluate_units_numba(gt: GroundTruth, preds: Predictions, cfg: MotionMetric
         "soft": np.empty((u, nm, k), np.int8),
         "ap_defined": np.empty((u, nm), np.bool_),
     }
-    _kernels.evaluate_units(
-        _kernels.TrackArrays(gt.states, gt.valid, gt.object_id),
-        _kernels.UnitArrays(rows, c0, c1, preds.trajectories, preds.scores, preds.num_modes),
-        _kernels.StepRules(msteps, lat, lon, cfg.current_index, cfg.step_ratio, cfg.max_predictions, speed[0],
-                           speed[1], speed[2], speed[3], cfg.overlap_heading == "circular"),
-        _kernels.UnitValues(out["min_ade"], out["ade_mode"], out["min_fde"], out["fde_mode"], out["miss_code"],
-                            out["matched_mode"], out["overlap_code"], out["overlap_mode"], out["hard"], out["soft"],
-                            out["ap_defined"]),
-    )
-    agent_types = _kernels.classify_rows(
-        gt.states, gt.valid, rows.ravel(), cfg.current_index, cfg.trajectory_rules == "current"
-    ).reshape(u, n)
+    tracks = _kernels.TrackArrays(gt.states, gt.valid, gt.object_id)
+    units = _kernels.UnitArrays(rows, c0, c1, preds.trajectories, preds.scores, preds.num_modes)
+    rules = _kernels.StepRules(msteps, lat, lon, cfg.current_index, cfg.step_ratio, cfg.max_predictions, speed[0],
+                               speed[1], speed[2], speed[3], cfg.overlap_heading == "circular")
+    values = _kernels.UnitValues(out["min_ade"], out["ade_mode"], out["min_fde"], out["fde_mode"], out["miss_code"],
+                                 out["matched_mode"], out["overlap_code"], out["overlap_mode"], out["hard"],
+                                 out["soft"], out["ap_defined"])
+    run_split(partial(_kernels.evaluate_units, tracks, units, rules, values), u, grain=32)
+    agent_types = classify_track_rows(gt.states, gt.valid, rows.ravel(), cfg.current_index,
+                                      cfg.trajectory_rules == "current").reshape(u, n)
     out["trajectory_type"] = _unit_buckets(agent_types)
     miss = out.pop("miss_code").astype(np.float64)
     miss[miss < 0] = np.nan

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import math
 from enum import IntEnum
+from functools import partial
 
 import numpy as np
 
+from kemp_data.jit import run_split
 from kemp_metrics.errors import GroundTruthError
 from kemp_metrics.womd import _kernels
 from kemp_metrics.womd.config import TrajectoryRules
@@ -20,6 +22,7 @@ __all__ = [
     "UNDEFINED",
     "TrajectoryType",
     "classify_track",
+    "classify_track_rows",
     "classify_tracks",
     "merge_right_u_turn",
     "normalize_angle",
@@ -127,6 +130,15 @@ def classify_tracks(
     if rules not in ("current", "2021"):
         raise GroundTruthError(f"rules must be 'current' or '2021', got {rules!r}")
     rows = np.arange(states.shape[0], dtype=np.int64)
-    return _kernels.classify_rows(
-        np.ascontiguousarray(states), np.ascontiguousarray(valid), rows, current_index, rules == "current"
-    )
+    return classify_track_rows(np.ascontiguousarray(states), np.ascontiguousarray(valid), rows, current_index,
+                               rules == "current")
+
+
+def classify_track_rows(states: np.ndarray, valid: np.ndarray, rows: np.ndarray, current_index: int,
+                        current_rules: bool) -> np.ndarray:
+    """The trajectory type of each track ``rows[i]`` of the C-contiguous `states` (T, S, 7) and `valid`
+    (T, S), as (len(rows),) int8, the rows split over the cores (`kemp_data.jit.run_split`); no checks."""
+    out = np.empty(rows.shape[0], dtype=np.int8)
+    run_split(partial(_kernels.classify_rows, states, valid, rows, current_index, current_rules, out), rows.shape[0],
+              grain=1024)
+    return out
