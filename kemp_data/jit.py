@@ -68,8 +68,9 @@ def kernel_threads() -> int:
     `usable_cores`."""
     if _threads is not None:
         return _threads
-    if os.environ.get("NUMBA_NUM_THREADS", "").strip():
-        return max(1, int(numba.config.NUMBA_NUM_THREADS))
+    configured = getattr(numba.config, "NUMBA_NUM_THREADS", None)  # numba read the environment at its import
+    if os.environ.get("NUMBA_NUM_THREADS", "").strip() and configured:
+        return max(1, int(configured))
     return usable_cores()
 
 
