@@ -22,6 +22,8 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from kemp_data.cores import usable_cores
+
 __all__ = ["ENV_SWITCH", "TASKS", "compile_ahead", "is_cold"]
 
 ENV_SWITCH = "KEMP_COMPILE_AHEAD"  # "0": no helper process (the command compiles everything itself)
@@ -67,13 +69,6 @@ def is_cold(task: str) -> tuple[bool, bool]:
     return not decoder_in_cache(), not _rest_in_cache(task)
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not Linux
-        return os.cpu_count() or 1
-
-
 @contextlib.contextmanager
 def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[None]:
     """Around a command's work. Where its kernels are not in numba's cache: the one-line note (where `note` is
@@ -90,7 +85,7 @@ def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[Non
     if note is not None:
         note("kemp: first run with this numba cache: compiling kemp's kernels for this machine (once; later runs "
              "load them)")
-    if not (decoder_cold and rest_cold) or _cores() < 2 or os.environ.get(ENV_SWITCH, "1") == "0":
+    if not (decoder_cold and rest_cold) or usable_cores() < 2 or os.environ.get(ENV_SWITCH, "1") == "0":
         yield
         return
     helper = subprocess.Popen([sys.executable, "-m", "kemp_cli._warm", task], stdin=subprocess.DEVNULL,

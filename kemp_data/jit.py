@@ -8,7 +8,7 @@ No kemp kernel is a numba parallel kernel (``parallel=True``): a parallel loop c
 on a first run (numba lowers its body as a kernel of its own, with a scheduler around it) and starts numba's
 threading layer, which must not run in a process that forks. A kernel whose work is worth splitting instead
 takes a range of its units (``start, stop``) and releases the GIL (``njit(nogil=True)``), and `run_split` runs
-it over contiguous ranges in threads, `kernel_threads` of them at most (docs/benchmarks.md#start-up).
+it over contiguous ranges in threads, `kernel_threads` of them at most (docs/benchmarks.md#no-parallel-kernels).
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ from typing import Any, TypeVar
 
 import numba
 
-__all__ = ["in_cache", "kernel_threads", "njit", "run_split", "set_kernel_threads", "usable_cores"]
+from kemp_data.cores import usable_cores
+
+__all__ = ["in_cache", "kernel_threads", "njit", "run_split", "set_kernel_threads"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -51,15 +53,6 @@ def in_cache(kernel: Any) -> bool:
 
 
 _threads: int | None = None  # set_kernel_threads's number; None: the default
-
-
-def usable_cores() -> int:
-    """The cores this process may run on: its CPU affinity where the OS tells it (a container's or taskset's
-    share of the machine), else the machine's count; at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # not Linux
-        return os.cpu_count() or 1
 
 
 def kernel_threads() -> int:

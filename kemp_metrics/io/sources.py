@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal, Protocol, TypeVar
 
+from kemp_data.cores import usable_cores
 from kemp_data.io.fs import folder_files
 from kemp_metrics.errors import GroundTruthError
 
@@ -64,10 +65,10 @@ def expand_sources(paths: Sequence[str | os.PathLike[str]], *, patterns: Sequenc
 
 
 def default_workers(raw_files: Sequence[Path]) -> int:
-    """Worker processes for raw files: one per core, up to one per file; none for small inputs."""
+    """Worker processes for raw files: one per usable core, up to one per file; none for small inputs."""
     if len(raw_files) < 2 or sum(p.stat().st_size for p in raw_files) < 256 * 2**20:
         return 1  # starting a process costs more than decoding a few hundred MB
-    return max(1, min(os.cpu_count() or 1, len(raw_files)))
+    return max(1, min(usable_cores(), len(raw_files)))
 
 
 def decode_workers(raw_files: Sequence[Path], workers: int | None) -> int:

@@ -125,7 +125,7 @@ def test_the_helper_is_stopped_when_the_command_ends(tmp_path: Path, monkeypatch
     for state, cores, switch in (((False, True), 2, "1"), ((True, False), 2, "1"), ((True, True), 1, "1"),
                                  ((True, True), 2, "0")):
         cold[0] = state
-        monkeypatch.setattr(warm, "_cores", lambda cores=cores: cores)
+        monkeypatch.setattr(warm, "usable_cores", lambda cores=cores: cores)
         monkeypatch.setenv(warm.ENV_SWITCH, switch)
         with warm.compile_ahead("preprocess", notes.append):
             pass

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from numba.core.registry import CPUDispatcher
 
-from kemp_data.jit import kernel_threads, njit, run_split, set_kernel_threads, usable_cores
+from kemp_data.cores import usable_cores
+from kemp_data.jit import kernel_threads, njit, run_split, set_kernel_threads
 
 
 @njit(nogil=True)

@@ -33,6 +33,24 @@ def test_decode_workers_counts_one_per_raw_file_at_most(tmp_path):
     assert decode_workers(small, None) == 1  # the default for small inputs: no processes to start
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is a Linux call")
+def test_the_default_is_one_worker_per_core_the_process_may_use(tmp_path):
+    """Under taskset (or a container's CPU share) the default counts the cores the process may run on, not the
+    machine's: a process pinned to one core starts no worker processes."""
+    large = []
+    for i in range(4):
+        large.append(tmp_path / f"f{i}.tfrecord")
+        with large[-1].open("wb") as f:
+            f.truncate(100 * 2**20)  # sparse: the size counts, not the bytes on disk
+    script = ("import sys; from pathlib import Path; from kemp_metrics.io.sources import decode_workers; "
+              "print(decode_workers([Path(p) for p in sys.argv[1:]], None))")
+    files = [str(p) for p in large]
+    assert _child(script, *files) == str(min(len(os.sched_getaffinity(0)), len(files)))
+    one = min(os.sched_getaffinity(0))
+    pinned = f"import os; os.sched_setaffinity(0, {{{one}}}); " + script  # what taskset -c does, from inside
+    assert _child(pinned, *files) == "1"
+
+
 LIGHT = """
 import sys
 import kemp_metrics.score.workers
