@@ -2,6 +2,7 @@
 
     python bench/bench_startup.py [--rounds 3] [--json FILE]
     python bench/bench_startup.py --rev REV [--rounds 3]   # this checkout against REV, side by side
+    python bench/bench_startup.py --compile-profile N | --timeline
 
 Runs the main job's two commands on the bundled fixtures (`kemp-preprocess womd fixtures/womd` and
 `kemp-score` of a constant-velocity predictions file), each as a whole process, timed by wall clock:
@@ -24,6 +25,11 @@ input is a pandas object, and the work). And the modules imported in all, by pac
 With --compile-profile N, only what a cold cache compiles: each command's steps in one process on an empty
 cache, every kernel's compile timed (numba's compile events), the N longest printed, with numba's own timing
 of the two largest passes of each (type inference, native lowering; summed over a kernel's signatures).
+
+With --timeline, each command once as a whole process on an empty cache, with its compile-ahead helper
+(kemp_cli._warm): when each process compiled which kernel (numba's compile events, logged by a
+sitecustomize module put first on PYTHONPATH, which imports numba at each process's start), to show how the
+two cores share the compiling and where one waits on the other.
 
 With --rev, only `kemp-preprocess womd` of the fixtures and `kemp-score` of them (the raw files as ground
 truth), cold and warm, for this checkout and for the git revision REV (a temporary worktree), each run as
@@ -182,6 +188,99 @@ def compile_profile(top: int) -> None:
             print(f"| `{c['kernel']}` | {c['exclusive_s']:.2f} | {c['inclusive_s']:.2f} | {split} |")
 
 
+# Logs every numba compile of the process it starts in (each process of a command started with it first on
+# PYTHONPATH): pid, wall time, start or end, the kernel; and the process's start with its command line.
+TIMELINE_SITE = r"""
+import os, sys, time
+_log = os.environ.get("KEMP_BENCH_TIMELINE")
+if _log:
+    _t0 = time.time()
+    from numba.core import event as _event
+    _out = open(_log, "a", buffering=1)
+    _out.write(f"{os.getpid()} {_t0:.4f} process {' '.join(sys.orig_argv[1:]) or sys.executable}\n")
+
+    def _name(ev):
+        fn = getattr(ev.data["dispatcher"], "py_func", None)
+        return f"{fn.__module__}.{fn.__qualname__}" if fn is not None else "?"
+
+    class _Listener(_event.Listener):
+        def on_start(self, ev):
+            _out.write(f"{os.getpid()} {time.time():.4f} start {_name(ev)}\n")
+
+        def on_end(self, ev):
+            _out.write(f"{os.getpid()} {time.time():.4f} end {_name(ev)}\n")
+
+    _event.register("numba:compile", _Listener())
+"""
+
+
+def _timeline_rows(log: Path, t0: float) -> list[dict]:
+    """The log's processes, each with its top-level compiles (a kernel and the callees it compiled)."""
+    procs: dict[str, dict] = {}
+    for line in log.read_text().splitlines():
+        pid, when, kind, rest = (line.split(" ", 3) + [""])[:4]
+        proc = procs.setdefault(pid, {"argv": "", "start_s": None, "compiles": [], "stack": []})
+        t = float(when) - t0
+        if kind == "process":
+            proc["argv"], proc["start_s"] = rest, t
+        elif kind == "start":
+            proc["stack"].append((rest, t))
+        elif kind == "end" and proc["stack"]:
+            name, begun = proc["stack"].pop()
+            if not proc["stack"]:
+                proc["compiles"].append({"kernel": name, "from_s": begun, "to_s": t})
+    rows = []
+    for pid, proc in procs.items():
+        argv = proc["argv"]
+        role = ("compile-ahead helper" if "kemp_cli._warm" in argv else
+                "fork server" if "forkserver" in argv else
+                "command" if argv.split(" ")[0].endswith(("kemp-preprocess", "kemp-score")) else f"pid {pid}")
+        rows.append({"process": role, "start_s": proc["start_s"], "compiles": proc["compiles"]})
+    return [r for r in rows if r["compiles"] or r["process"] in ("command", "compile-ahead helper")]
+
+
+def timeline(json_path: Path | None) -> None:
+    """Each command once on an empty cache, as a whole process: when each of its processes compiled what."""
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="kemp-timeline-") as tmp:
+        work = Path(tmp)
+        site = work / "site"
+        site.mkdir()
+        (site / "sitecustomize.py").write_text(TIMELINE_SITE)
+        setup = {**os.environ, "NUMBA_CACHE_DIR": str(work / "setup-cache")}
+        shards, preds = work / "shards", work / "cv.parquet"
+        _timed([str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out", str(shards), "-q"], setup)
+        _timed([str(BIN / "kemp-predict"), "--baseline", "constant-velocity", str(shards), "--out", str(preds), "-q"],
+               setup)
+        commands = {"kemp-preprocess womd": [str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out",
+                                             str(work / "out"), "-q"],
+                    "kemp-score": [str(BIN / "kemp-score"), str(preds), "-g", str(FIXTURES), "-q"]}
+        for name, args in commands.items():
+            log = work / f"{name.split()[0]}.log"
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(work / f"cache-{name.split()[0]}"),
+                   "KEMP_BENCH_TIMELINE": str(log),
+                   "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
+            t0 = time.time()
+            wall = _timed(args, env)
+            results[name] = {"wall_s": wall, "processes": _timeline_rows(log, t0)}
+    print(f"cold cache, the fixtures; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"Python {platform.python_version()}")
+    for name, r in results.items():
+        print(f"\n{name}: {r['wall_s']:.2f} s whole process")
+        print("| process (started at s) | kernel compiled (with its callees) | from s | to s | s |")
+        print("|---|---|---:|---:|---:|")
+        for proc in r["processes"]:
+            for c in proc["compiles"]:
+                print(f"| {proc['process']} ({proc['start_s']:.2f}) | `{c['kernel']}` | {c['from_s']:.2f} | "
+                      f"{c['to_s']:.2f} | {c['to_s'] - c['from_s']:.2f} |")
+        for proc in r["processes"]:
+            busy = sum(c["to_s"] - c["from_s"] for c in proc["compiles"])
+            last = max((c["to_s"] for c in proc["compiles"]), default=0.0)
+            print(f"{proc['process']}: {len(proc['compiles'])} compiles, {busy:.2f} s, the last ending at {last:.2f} s")
+    if json_path is not None:
+        json_path.write_text(json.dumps(results, indent=2) + "\n")
+
+
 def compare_rev(rev: str, rounds: int) -> None:
     """kemp-preprocess and kemp-score (raw ground truth) of the fixtures, cold and warm, this checkout against
     `rev`, interleaved."""
@@ -224,7 +323,12 @@ def main() -> None:
     parser.add_argument("--rev", help="compare kemp-preprocess's start-up with this git revision's, side by side")
     parser.add_argument("--compile-profile", type=int, metavar="N", default=0,
                         help="only what a cold cache compiles, per command: the N longest compiles")
+    parser.add_argument("--timeline", action="store_true",
+                        help="only each command's cold run: when each of its processes compiled which kernel")
     args = parser.parse_args()
+    if args.timeline:
+        timeline(args.json)
+        return
     if args.compile_profile:
         compile_profile(args.compile_profile)
         return

@@ -179,3 +179,28 @@ def test_bench_womd_score_interleaved_and_against_a_revision(tmp_path: Path) -> 
     assert "| this checkout |" in out and "| HEAD |" in out
     walls = json.loads((tmp_path / "r.json").read_text())["walls_s"]
     assert set(walls) == {"this checkout", "HEAD"} and all(len(w) == 2 for w in walls.values())
+
+
+@pytest.mark.slow  # a worktree, and evaluate_units compiled twice on empty caches
+def test_bench_kernel_revisions_against_a_revision() -> None:
+    out = run_bench("bench_kernel_revisions.py", "--rev", "HEAD", "--rounds", "1", "--threads", "1", "2",
+                    "--kernel", "evaluate_units")
+    rows = [line.split(" | ") for line in out.splitlines() if line.startswith("| evaluate_units |")]
+    assert [(r[1], r[2]) for r in rows] == [("1", "this checkout"), ("1", "HEAD"), ("2", "this checkout"),
+                                           ("2", "HEAD")]
+    for r in rows:
+        assert float(r[3].split()[0].replace(",", "")) > 0 and float(r[5]) > 0  # units/s, compile s
+    assert len({r[7] for r in rows}) == 1  # the same checksum: the same values on 1 and 2 threads, both trees
+
+
+@pytest.mark.slow  # each command once on an empty numba cache
+def test_bench_startup_timeline(tmp_path: Path) -> None:
+    out = run_bench("bench_startup.py", "--timeline", "--json", str(tmp_path / "t.json"))
+    assert "| command (0." in out and "| `kemp_data.womd._wire._decode` |" in out
+    results = json.loads((tmp_path / "t.json").read_text())
+    assert set(results) == {"kemp-preprocess womd", "kemp-score"}
+    for r in results.values():
+        procs = {p["process"]: p for p in r["processes"]}
+        assert [c["kernel"] for c in procs["command"]["compiles"]][0] == "kemp_data.womd._wire._decode"
+        for p in procs.values():
+            assert all(0 <= c["from_s"] <= c["to_s"] <= r["wall_s"] + 1 for c in p["compiles"])
