@@ -3,12 +3,17 @@
 kemp's kernels are compiled once per machine (and per numba cache) and loaded from numba's on-disk cache by
 every later run. On a cold cache a WOMD command compiles the wire decoder first, its largest kernel, and the
 other kernels after it. `compile_ahead` says so in one line and, where both are to compile, starts a helper
-process (``python -m kemp_cli._warm TASK``) that meanwhile compiles those other kernels, by running the same
-steps on one tiny synthetic scenario decoded with the protobuf reference decoder instead; when the command
-reaches a kernel the helper has compiled, numba loads it from the cache. Where the command gets there first it
-compiles the kernel itself and the helper then loads it; the results are the same either way (numba writes each
-cache file atomically). The command never waits for the helper: one still running when the command ends is
-stopped. On a warm cache nothing happens at all, and ``KEMP_COMPILE_AHEAD=0`` turns the helper off.
+process (``python -m kemp_cli._warm TASK``) that meanwhile compiles those other kernels. The helper runs the
+command's steps on one tiny synthetic scenario (decoded with the protobuf reference decoder instead) once with
+every kemp kernel running as its plain Python function (a tenth of a second), recording each kernel call made
+from outside a kernel with its very arguments; then it compiles the kernels by calling them with those
+arguments, so with the command's own types, in the reverse of the order the command needs them. The command,
+done with its decoder, needs them first first: the two meet in the middle instead of compiling the same
+kernels at the same time (docs/benchmarks.md#compile-order). When the command reaches a kernel the helper has
+compiled, numba loads it from the cache. Where the command gets there first it compiles the kernel itself and
+the helper then loads it; the results are the same either way (numba writes each cache file atomically). The
+command never waits for the helper: one still running when the command ends is stopped. On a warm cache
+nothing happens at all, and ``KEMP_COMPILE_AHEAD=0`` turns the helper off.
 """
 
 from __future__ import annotations
@@ -19,8 +24,10 @@ import signal
 import subprocess
 import sys
 import tempfile
-from collections.abc import Callable, Iterator
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from kemp_data.cores import usable_cores
 
@@ -29,27 +36,109 @@ __all__ = ["ENV_SWITCH", "TASKS", "compile_ahead", "is_cold"]
 ENV_SWITCH = "KEMP_COMPILE_AHEAD"  # "0": no helper process (the command compiles everything itself)
 
 
-def _warm_conversion(work: Path) -> None:
-    """What kemp-preprocess womd runs after decoding: the Scene checks, vectorizing (both map layouts), the
-    shards."""
+Step = Callable[[], object]  # one run of a command's steps (its result unused)
+Call = tuple[Any, tuple[Any, ...], dict[str, Any]]  # a kernel (numba dispatcher), its arguments
+
+
+def _conversion_steps(work: Path) -> list[Step]:
+    """What kemp-preprocess womd runs after decoding: the Scene checks, vectorizing, the shards; then the same
+    with the per-scenario map table (`--map-layout table`)."""
     from kemp_data.conversion import ConversionOptions, convert_womd
     from kemp_data.io.tfrecord import write_tfrecord
     from kemp_data.womd.synthetic import warm_up_payload
 
     raw = work / "warm-up.tfrecord"
     write_tfrecord(raw, [warm_up_payload(2)], overwrite=True)
-    convert_womd([raw], work / "shards", decoder="protobuf")
-    convert_womd([raw], work / "shards-table", options=ConversionOptions(map_layout="table"), decoder="protobuf")
+    table = ConversionOptions(map_layout="table")
+    return [lambda: convert_womd([raw], work / "shards", decoder="protobuf"),
+            lambda: convert_womd([raw], work / "shards-table", options=table, decoder="protobuf")]
 
 
-def _warm_scoring(work: Path) -> None:
+def _scoring_steps(work: Path) -> list[Step]:
     """What kemp-score runs after decoding: the Scene checks, the tracks, matching, the metrics."""
     from kemp_metrics.score.warmup import warm_scoring
 
-    warm_scoring("protobuf", evaluate=True)
+    return [lambda: warm_scoring("protobuf", evaluate=True)]
 
 
-TASKS: dict[str, Callable[[Path], None]] = {"preprocess": _warm_conversion, "score": _warm_scoring}
+# A task's steps: the first is what the command runs by default; the kernels of the later ones that the first
+# does not call are compiled after all of the first's.
+TASKS: dict[str, Callable[[Path], list[Step]]] = {"preprocess": _conversion_steps, "score": _scoring_steps}
+
+
+def _kemp_kernels() -> list[Any]:
+    """Every kemp kernel (numba dispatcher) of the kemp_data and kemp_metrics modules imported so far."""
+    from numba.core.registry import CPUDispatcher
+
+    found: dict[int, Any] = {}
+    for name, module in list(sys.modules.items()):
+        if name.partition(".")[0] in ("kemp_data", "kemp_metrics"):
+            for value in list(vars(module).values()):
+                if isinstance(value, CPUDispatcher) and value.py_func.__module__.startswith(("kemp_data.",
+                                                                                            "kemp_metrics.")):
+                    found[id(value)] = value
+    return list(found.values())
+
+
+@contextlib.contextmanager
+def _kernels_in_python(kernels: Sequence[Any], calls: list[Call]) -> Iterator[None]:
+    """Within: each of `kernels` runs its Python function instead of compiling, and each call made from outside a
+    kernel (on any thread) is appended to `calls` with its arguments. Each dispatcher's class is swapped for a
+    subclass whose ``__call__`` does that, and swapped back on leaving; numba itself never sees it."""
+    nesting = threading.local()
+
+    def call(self: Any, *args: Any, **kwargs: Any) -> Any:
+        depth = getattr(nesting, "depth", 0)
+        if depth == 0:
+            calls.append((self, args, kwargs))
+        nesting.depth = depth + 1
+        try:
+            return self.py_func(*args, **kwargs)
+        finally:
+            nesting.depth = depth
+
+    classes = {id(k): type(k) for k in kernels}
+    in_python = {cls: type(f"InPython{cls.__name__}", (cls,), {"__call__": call}) for cls in set(classes.values())}
+    try:
+        for k in kernels:
+            k.__class__ = in_python[classes[id(k)]]
+        yield
+    finally:
+        for k in kernels:
+            k.__class__ = classes[id(k)]
+
+
+def compile_order(steps: Sequence[Step]) -> list[Call]:
+    """Run `steps` with kemp's kernels as Python functions (imports done first, so that every kernel is found)
+    and return the kernel calls to compile from, one per kernel and argument types: the first step's in the
+    reverse of its order, then the later steps' new ones in theirs."""
+    from numba import typeof
+
+    kernels = _kemp_kernels()
+    per_step: list[list[Call]] = []
+    calls: list[Call] = []
+    with _kernels_in_python(kernels, calls):
+        for step in steps:
+            start = len(calls)
+            step()
+            per_step.append(calls[start:])
+    seen: set[tuple[int, tuple[Any, ...]]] = set()
+    order = []
+    first, *later = per_step
+    for call in [*reversed(first), *(c for step in later for c in step)]:
+        kernel, args, kwargs = call
+        key = (id(kernel), tuple(typeof(a) for a in args) + tuple((k, typeof(v)) for k, v in sorted(kwargs.items())))
+        if key not in seen:
+            seen.add(key)
+            order.append(call)
+    return order
+
+
+def _compile(task: str, work: Path) -> None:
+    """The helper's work: `task`'s kernels compiled (or loaded, where cached) in `compile_order`, each by one
+    call with the arguments the Python run gave it (the steps' builder imports their modules first)."""
+    for kernel, args, kwargs in compile_order(TASKS[task](work)):
+        kernel(*args, **kwargs)
 
 
 def _rest_in_cache(task: str) -> bool:
@@ -114,7 +203,7 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, _stop)
     try:
         with tempfile.TemporaryDirectory(prefix="kemp-warm-") as tmp:
-            TASKS[task](Path(tmp))
+            _compile(task, Path(tmp))
     except BaseException:
         if _stopped:
             return 0

@@ -7,8 +7,10 @@ import json
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
+import numba
 import numpy as np
 import pytest
 
@@ -153,3 +155,57 @@ def test_a_stopped_helper_removes_its_folder(tmp_path: Path) -> None:
     _, err = helper.communicate(timeout=60)
     assert helper.returncode == 0, err
     assert not list((tmp_path / "tmp").glob("kemp-warm-*"))
+
+
+# Kernels of this test only (no on-disk cache: each test process compiles them itself).
+@numba.njit
+def _inner(x):
+    return x + 1
+
+
+@numba.njit
+def _outer(x):
+    return _inner(x) * 2
+
+
+@numba.njit
+def _last(x):
+    return x - 1
+
+
+def test_kernels_run_as_python_functions_and_top_level_calls_are_recorded() -> None:
+    """Inside `_kernels_in_python` nothing compiles; a call from a kernel to a kernel is part of the outer call,
+    calls from other threads are recorded too; on leaving, even by an error, the kernels are numba's again."""
+    import kemp_cli._warm as warm
+
+    kernels = [_inner, _outer, _last]
+    classes = [type(k) for k in kernels]
+    calls: list = []
+    with pytest.raises(RuntimeError, match="boom"), warm._kernels_in_python(kernels, calls):
+        assert _outer(3) == 8 and _last(np.int64(5)) == 4
+        thread = threading.Thread(target=_inner, args=(1.5,))
+        thread.start()
+        thread.join()
+        raise RuntimeError("boom")
+    assert [(c[0], c[1]) for c in calls] == [(_outer, (3,)), (_last, (np.int64(5),)), (_inner, (1.5,))]
+    assert all(not k.signatures for k in kernels)  # none compiled
+    assert [type(k) for k in kernels] == classes
+    assert _outer(3) == 8 and _outer.signatures  # numba's again: compiled now
+
+
+def test_compile_order_is_the_first_steps_calls_reversed_then_the_later_steps_new_ones(monkeypatch) -> None:
+    """One call per kernel and argument types: the first step's last call first (the command, done with its
+    decoder, needs them first first), then what only the later steps call, in their order."""
+    import kemp_cli._warm as warm
+
+    monkeypatch.setattr(warm, "_kemp_kernels", lambda: [_inner, _outer, _last])
+
+    def first():
+        _inner(1), _outer(2), _inner(3), _last(4.0)
+
+    def second():
+        _outer(5), _last(6), _last(7)
+
+    order = warm.compile_order([first, second])
+    assert [(c[0], c[1]) for c in order] == [(_last, (4.0,)), (_inner, (3,)), (_outer, (2,)), (_last, (6,))]
+    assert not _last.signatures  # recorded, not compiled: `_compile` calls them later
