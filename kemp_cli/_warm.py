@@ -14,24 +14,29 @@ compiled, numba loads it from the cache. Where the command gets there first it c
 the helper then loads it; the results are the same either way (numba writes each cache file atomically). The
 command never waits for the helper: one still running when the command ends is stopped. On a warm cache
 nothing happens at all, and ``KEMP_COMPILE_AHEAD=0`` turns the helper off.
+
+`compile_all` (``kemp-compile``) compiles every kernel of both commands before any run, the same recorded calls
+shared out over one process per core (docs/benchmarks.md#kemp-compile).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from kemp_data.cores import usable_cores
 
-__all__ = ["ENV_SWITCH", "TASKS", "compile_ahead", "is_cold"]
+__all__ = ["ENV_SWITCH", "TASKS", "compile_ahead", "compile_all", "compile_order", "is_cold"]
 
 ENV_SWITCH = "KEMP_COMPILE_AHEAD"  # "0": no helper process (the command compiles everything itself)
 
@@ -108,10 +113,10 @@ def _kernels_in_python(kernels: Sequence[Any], calls: list[Call]) -> Iterator[No
             k.__class__ = classes[id(k)]
 
 
-def compile_order(steps: Sequence[Step]) -> list[Call]:
+def compile_order(steps: Sequence[Step], *, reverse_first: bool = True) -> list[Call]:
     """Run `steps` with kemp's kernels as Python functions (imports done first, so that every kernel is found)
     and return the kernel calls to compile from, one per kernel and argument types: the first step's in the
-    reverse of its order, then the later steps' new ones in theirs."""
+    reverse of its order (in its order where not `reverse_first`), then the later steps' new ones in theirs."""
     from numba import typeof
 
     kernels = _kemp_kernels()
@@ -125,7 +130,7 @@ def compile_order(steps: Sequence[Step]) -> list[Call]:
     seen: set[tuple[int, tuple[Any, ...]]] = set()
     order = []
     first, *later = per_step
-    for call in [*reversed(first), *(c for step in later for c in step)]:
+    for call in [*(reversed(first) if reverse_first else first), *(c for step in later for c in step)]:
         kernel, args, kwargs = call
         key = (id(kernel), tuple(typeof(a) for a in args) + tuple((k, typeof(v)) for k, v in sorted(kwargs.items())))
         if key not in seen:
@@ -185,6 +190,96 @@ def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[Non
         if helper.poll() is None:
             helper.terminate()  # the helper cleans up on SIGTERM (its temporary folder)
         helper.wait()
+
+
+# --- kemp-compile: every kernel of the main job compiled now, over several processes ---------------------------------
+
+def _decoder_steps() -> list[Step]:
+    """The wire decoder, as kemp-preprocess womd and kemp-score call it (maps and tracks only share a signature:
+    one compile)."""
+    from kemp_data.womd import decode_scenario
+    from kemp_data.womd.synthetic import warm_up_payload
+
+    payload = warm_up_payload(2)
+    return [lambda: decode_scenario(payload, "numba"), lambda: decode_scenario(payload, "numba", tracks_only=True)]
+
+
+def _share(worker: int, counter: Any, results: Any) -> None:
+    """One kemp-compile process: worker 0 compiles the wire decoder first (it cannot run as a Python function:
+    its byte loads are numba intrinsics); then each takes the next kernel call of `compile_order` of the
+    conversion's and the scoring's steps (the same list in every process) until none is left. Puts one
+    ("kernel", name, seconds, compiled) per kernel, then ("done",) or ("error", message)."""
+    from numba.core import event
+
+    compiles = [0]
+
+    class Count(event.Listener):
+        def on_start(self, ev: Any) -> None:
+            compiles[0] += 1
+
+        def on_end(self, ev: Any) -> None:
+            pass
+
+    event.register("numba:compile", Count())
+
+    def run(name: str, fn: Callable[[], object]) -> None:
+        before, start = compiles[0], time.perf_counter()
+        fn()
+        results.put(("kernel", name, time.perf_counter() - start, compiles[0] > before))
+
+    try:
+        with tempfile.TemporaryDirectory(prefix="kemp-compile-") as tmp:
+            work = Path(tmp)
+            steps = [*_scoring_steps(work), *_conversion_steps(work)]
+            if worker == 0:
+                decode, decode_tracks = _decoder_steps()
+                run("kemp_data.womd._wire._decode", lambda: (decode(), decode_tracks()))
+            calls = compile_order(steps, reverse_first=False)
+            while True:
+                with counter.get_lock():
+                    index = counter.value
+                    counter.value += 1
+                if index >= len(calls):
+                    break
+                kernel, args, kwargs = calls[index]
+                run(f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}", functools.partial(kernel, *args,
+                                                                                                   **kwargs))
+        results.put(("done",))
+    except BaseException as exc:  # said in the parent's one line
+        results.put(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+    """Compile (or load, where cached) every kernel kemp-preprocess womd (both map layouts) and kemp-score of WOMD
+    predictions need, in `workers` processes sharing them, into numba's cache; returns one record per kernel
+    (`kernel`, `s`, `compiled`) in the order they finished. `progress(done)` after each. Raises RuntimeError with
+    the failing process's error."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no threads, no state of the caller
+    counter, results = ctx.Value("i", 0), ctx.Queue()
+    procs = [ctx.Process(target=_share, args=(i, counter, results), daemon=True) for i in range(workers)]
+    for proc in procs:
+        proc.start()
+    done: list[dict[str, Any]] = []
+    try:
+        running = workers
+        while running:
+            message = results.get()
+            if message[0] == "kernel":
+                done.append({"kernel": message[1], "s": round(message[2], 3), "compiled": message[3]})
+                if progress is not None:
+                    progress(len(done))
+            elif message[0] == "error":
+                raise RuntimeError(f"compiling kemp's kernels: {message[1]}")
+            else:
+                running -= 1
+    finally:
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
+    return done
 
 
 _stopped: list[int] = []

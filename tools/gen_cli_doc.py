@@ -31,6 +31,7 @@ COMMANDS = [
     ("kemp-shards split", "kemp_cli.shards:main split", "split a shard folder by scenario"),
     ("kemp-shards filter", "kemp_cli.shards:main filter", "keep the samples that pass filters (ids, type, SQL)"),
     ("kemp-shards upgrade", "kemp_cli.shards:main upgrade", "rewrite a schema-version-1 folder as version 2"),
+    ("kemp-compile", "kemp_cli.compile:main", "compile kemp's numba kernels for this machine now"),
 ]
 
 HEADER = """# Command reference

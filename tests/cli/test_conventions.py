@@ -54,7 +54,7 @@ NAMES = [name for name, _ in COMMANDS]
 def test_every_kemp_script_is_found() -> None:
     scripts = {name for name in NAMES if " " not in name}
     assert scripts == {"kemp-preprocess", "kemp-score", "kemp-export-womd", "kemp-train", "kemp-predict", "kemp-viz",
-                       "kemp-demo", "kemp-shards"}
+                       "kemp-demo", "kemp-shards", "kemp-compile"}
     assert {"kemp-preprocess womd", "kemp-preprocess av1", "kemp-preprocess av2", "kemp-shards info"} <= set(NAMES)
 
 

@@ -32,7 +32,7 @@ def _python(code: str, *args: str) -> subprocess.CompletedProcess[str]:
 
 def test_every_console_script_leaves_fast() -> None:
     scripts = [ep for ep in entry_points(group="console_scripts") if ep.name.startswith("kemp-")]
-    assert len(scripts) == 8
+    assert len(scripts) == 9
     for ep in scripts:
         assert isinstance(ep.load(), FastExitCommand | FastExitGroup), ep.name
 

@@ -209,3 +209,36 @@ def test_compile_order_is_the_first_steps_calls_reversed_then_the_later_steps_ne
     order = warm.compile_order([first, second])
     assert [(c[0], c[1]) for c in order] == [(_last, (4.0,)), (_inner, (3,)), (_outer, (2,)), (_last, (6,))]
     assert not _last.signatures  # recorded, not compiled: `_compile` calls them later
+
+
+@pytest.mark.slow  # every kernel of the main job compiled on an empty cache
+def test_kemp_compile_leaves_the_commands_nothing_to_compile(tmp_path: Path) -> None:
+    """`kemp-compile` on an empty cache, then kemp-preprocess womd (both map layouts) and kemp-score compile
+    nothing; a second kemp-compile loads every kernel and compiles none."""
+    cache = tmp_path / "cache"
+    script = str(Path(sys.executable).with_name("kemp-compile"))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    first = subprocess.run([script, "-q", "--json", str(tmp_path / "first.json")], env=env, capture_output=True,
+                           text=True, timeout=600, check=False)
+    assert first.returncode == 0 and first.stdout == "" and first.stderr == "", first.stderr
+    report = json.loads((tmp_path / "first.json").read_text())
+    names = {k["kernel"] for k in report["kernels"]}
+    assert {"kemp_data.womd._wire._decode", "kemp_metrics.womd._kernels.evaluate_units",
+            "kemp_data.vectorize._kernels.signals"} <= names
+    assert report["compiled"] == sum(k["compiled"] for k in report["kernels"]) > 0
+    shards = tmp_path / "shards"
+    assert compiled_by("kemp_cli.preprocess", ["womd", str(FIXTURES), "--out", str(shards), "-q"], cache) == []
+    assert compiled_by("kemp_cli.preprocess", ["womd", str(FIXTURES), "--out", str(tmp_path / "table"),
+                                               "--map-layout", "table", "-q"], cache) == []
+    preds = tmp_path / "cv.parquet"
+    proc = subprocess.run([str(Path(sys.executable).with_name("kemp-predict")), "--baseline", "constant-velocity",
+                           str(shards), "--out", str(preds), "-q"], capture_output=True, text=True, check=False,
+                          env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert compiled_by("kemp_cli.score", [str(preds), "-g", str(FIXTURES), "-q"], cache) == []
+    again = subprocess.run([script, "--json", "-", "-j", "1"], env=env, capture_output=True, text=True, timeout=600,
+                           check=False)
+    assert again.returncode == 0, again.stderr
+    second = json.loads(again.stdout)
+    assert second["compiled"] == 0 and second["loaded"] == len(second["kernels"]) >= len(names)
+    assert second["workers"] == 1
