@@ -5,7 +5,8 @@
     python bench/bench_startup.py --compile-profile N | --timeline
 
 Runs the main job's two commands on the bundled fixtures (`kemp-preprocess womd fixtures/womd` and
-`kemp-score` of a constant-velocity predictions file), each as a whole process, timed by wall clock:
+`kemp-score` of a constant-velocity predictions file), each as a whole process, timed by wall clock (and
+`kemp-compile` on an empty cache, then each command on what it left):
 
   - cold: NUMBA_CACHE_DIR is a new empty folder, so every numba kernel the command uses is compiled (a user's
     first run after installing kemp);
@@ -353,7 +354,8 @@ def main() -> None:
 
         rows: dict[str, list[float]] = {k: [] for k in (
             "import kemp_cli.preprocess", "kemp-preprocess, cold cache", "kemp-preprocess, warm cache",
-            "kemp-score, cold cache", "kemp-score, warm cache")}
+            "kemp-score, cold cache", "kemp-score, warm cache", "kemp-compile, cold cache",
+            "kemp-preprocess, after kemp-compile", "kemp-score, after kemp-compile")}
         for r in range(args.rounds):
             rows["import kemp_cli.preprocess"].append(
                 _timed([sys.executable, "-c", "import kemp_cli.preprocess"], base))
@@ -361,6 +363,10 @@ def main() -> None:
                 env = {**base, "NUMBA_CACHE_DIR": str(work / f"cache-{name}-{r}")}
                 rows[f"{name}, cold cache"].append(_timed(cmd(2 * r), env))
                 rows[f"{name}, warm cache"].append(_timed(cmd(2 * r + 1), env))
+            env = {**base, "NUMBA_CACHE_DIR": str(work / f"cache-compile-{r}")}  # kemp-compile, then the commands
+            rows["kemp-compile, cold cache"].append(_timed([str(BIN / "kemp-compile"), "-q"], env))
+            rows["kemp-preprocess, after kemp-compile"].append(_timed(preprocess(1000 + r), env))
+            rows["kemp-score, after kemp-compile"].append(_timed(score, env))
 
     print(f"start-up, {args.rounds} rounds; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"Python {platform.python_version()}")

@@ -204,3 +204,13 @@ def test_bench_startup_timeline(tmp_path: Path) -> None:
         assert [c["kernel"] for c in procs["command"]["compiles"]][0] == "kemp_data.womd._wire._decode"
         for p in procs.values():
             assert all(0 <= c["from_s"] <= c["to_s"] <= r["wall_s"] + 1 for c in p["compiles"])
+
+
+@pytest.mark.slow  # each command cold and warm, and kemp-compile on an empty cache
+def test_bench_startup_rounds(tmp_path: Path) -> None:
+    out = run_bench("bench_startup.py", "--rounds", "1", "--json", str(tmp_path / "s.json"))
+    rows = json.loads((tmp_path / "s.json").read_text())
+    assert {"kemp-preprocess, cold cache", "kemp-score, warm cache", "kemp-compile, cold cache",
+            "kemp-preprocess, after kemp-compile", "kemp-score, after kemp-compile"} <= set(rows)
+    assert all(len(v) == 1 and v[0] > 0 for v in rows.values())
+    assert "| kemp-compile, cold cache" in out and "first cached kernel" in out
