@@ -10,8 +10,8 @@ from outside a kernel with its very arguments; then it compiles the kernels by c
 arguments, so with the command's own types, in the reverse of the order the command needs them. The command,
 done with its decoder, needs them first first: the two meet in the middle instead of compiling the same
 kernels at the same time (docs/benchmarks.md#compile-order). When the command reaches a kernel the helper has
-compiled, numba loads it from the cache. Where the command gets there first it compiles the kernel itself and
-the helper then loads it; the results are the same either way (numba writes each cache file atomically). The
+compiled, numba loads it from the cache. Where both get to a kernel at once, both compile it; in the main job
+each kernel has one signature (tests/cli/test_kernel_specializations.py), so both write the same cache entry. The
 command never waits for the helper: one still running when the command ends is stopped. On a warm cache
 nothing happens at all, and ``KEMP_COMPILE_AHEAD=0`` turns the helper off.
 
@@ -89,13 +89,25 @@ def _kemp_kernels() -> list[Any]:
 def _kernels_in_python(kernels: Sequence[Any], calls: list[Call]) -> Iterator[None]:
     """Within: each of `kernels` runs its Python function instead of compiling, and each call made from outside a
     kernel (on any thread) is appended to `calls` with its arguments. Each dispatcher's class is swapped for a
-    subclass whose ``__call__`` does that, and swapped back on leaving; numba itself never sees it."""
+    subclass whose ``__call__`` does that, and swapped back on leaving; numba itself never sees it. The swap is
+    the whole process's, so it is done only in processes of their own (the helper, kemp-compile's)."""
+    import numpy as np
+
     nesting = threading.local()
+
+    def kept(value: Any) -> Any:
+        """A contiguous array copied as it is now (its writeable flag too, which is part of its numba type), so
+        that what later steps do to it in place cannot reach the recorded call; anything else as it is."""
+        if not isinstance(value, np.ndarray) or not (value.flags.c_contiguous or value.flags.f_contiguous):
+            return value
+        copy = value.copy(order="K")
+        copy.flags.writeable = value.flags.writeable
+        return copy
 
     def call(self: Any, *args: Any, **kwargs: Any) -> Any:
         depth = getattr(nesting, "depth", 0)
         if depth == 0:
-            calls.append((self, args, kwargs))
+            calls.append((self, tuple(kept(a) for a in args), {k: kept(v) for k, v in kwargs.items()}))
         nesting.depth = depth + 1
         try:
             return self.py_func(*args, **kwargs)
@@ -188,7 +200,11 @@ def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[Non
         yield
     finally:
         if helper.poll() is None:
-            helper.terminate()  # the helper cleans up on SIGTERM (its temporary folder)
+            helper.terminate()  # the helper cleans up on SIGTERM (its temporary folder), between numba's steps
+            try:
+                helper.wait(timeout=2)
+            except subprocess.TimeoutExpired:  # inside one long compile: not worth waiting for
+                helper.kill()
         helper.wait()
 
 
@@ -204,13 +220,40 @@ def _decoder_steps() -> list[Step]:
     return [lambda: decode_scenario(payload, "numba"), lambda: decode_scenario(payload, "numba", tracks_only=True)]
 
 
+def _units(calls: Sequence[Call]) -> list[list[Call]]:
+    """`calls` grouped by kernel, in the order of each kernel's first call: one process compiles all of a kernel's
+    signatures, since numba's cache index of a kernel is read, changed and written back without a lock (two
+    signatures compiled at once in two processes could leave the index naming the other's code). Callees are
+    compiled wherever their callers are; in the main job each kernel, callees included, has one signature
+    (tests/cli/test_kernel_specializations.py), so two processes compiling one write the same entry."""
+    units: dict[int, list[Call]] = {}
+    for call in calls:
+        units.setdefault(id(call[0]), []).append(call)
+    return list(units.values())
+
+
+def _describe(calls: Sequence[Call]) -> list[str]:
+    """Each call as its kernel's name and argument types: what every kemp-compile process must agree on."""
+    from numba import typeof
+
+    return [f"{k.py_func.__module__}.{k.py_func.__qualname__}({', '.join(str(typeof(a)) for a in args)})"
+            for k, args, _ in calls]
+
+
 def _share(worker: int, counter: Any, results: Any) -> None:
-    """One kemp-compile process: worker 0 compiles the wire decoder first (it cannot run as a Python function:
-    its byte loads are numba intrinsics); then each takes the next kernel call of `compile_order` of the
-    conversion's and the scoring's steps (the same list in every process) until none is left. Puts one
-    ("kernel", name, seconds, compiled) per kernel, then ("done",) or ("error", message)."""
+    """One kemp-compile process. Worker 0 compiles the wire decoder first (it cannot run as a Python function: its
+    byte loads are numba intrinsics); then each takes the next kernel (`_units` of `compile_order` of scoring's
+    and the conversion's steps, the same list in every process: each sends its description first, which the
+    parent compares) until none is left. Messages, each with the worker's number: ("list", descriptions),
+    ("kernel", name, seconds, compiled), then ("done",) or ("error", one line, traceback). Ctrl-C is the
+    parent's (ignored here); SIGTERM ends the process through its cleanup."""
+    import signal
+    import traceback
+
     from numba.core import event
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop)
     compiles = [0]
 
     class Count(event.Listener):
@@ -221,11 +264,13 @@ def _share(worker: int, counter: Any, results: Any) -> None:
             pass
 
     event.register("numba:compile", Count())
+    current = ["recording the kernels' calls"]
 
     def run(name: str, fn: Callable[[], object]) -> None:
+        current[0] = name
         before, start = compiles[0], time.perf_counter()
         fn()
-        results.put(("kernel", name, time.perf_counter() - start, compiles[0] > before))
+        results.put((worker, "kernel", name, time.perf_counter() - start, compiles[0] > before))
 
     try:
         with tempfile.TemporaryDirectory(prefix="kemp-compile-") as tmp:
@@ -234,27 +279,36 @@ def _share(worker: int, counter: Any, results: Any) -> None:
             if worker == 0:
                 decode, decode_tracks = _decoder_steps()
                 run("kemp_data.womd._wire._decode", lambda: (decode(), decode_tracks()))
+                current[0] = "recording the kernels' calls"
             calls = compile_order(steps, reverse_first=False)
+            results.put((worker, "list", _describe(calls)))
+            units = _units(calls)
             while True:
                 with counter.get_lock():
                     index = counter.value
                     counter.value += 1
-                if index >= len(calls):
+                if index >= len(units):
                     break
-                kernel, args, kwargs = calls[index]
-                run(f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}", functools.partial(kernel, *args,
-                                                                                                   **kwargs))
-        results.put(("done",))
-    except BaseException as exc:  # said in the parent's one line
-        results.put(("error", f"{type(exc).__name__}: {exc}"))
+                for kernel, args, kwargs in units[index]:
+                    run(f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}",
+                        functools.partial(kernel, *args, **kwargs))
+        results.put((worker, "done"))
+    except BaseException as exc:
+        if _stopped:
+            return
+        line = (str(exc).strip().splitlines() or [""])[0]
+        results.put((worker, "error", f"{current[0]}: {type(exc).__name__}: {line}", traceback.format_exc()))
 
 
 def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
     """Compile (or load, where cached) every kernel kemp-preprocess womd (both map layouts) and kemp-score of WOMD
-    predictions need, in `workers` processes sharing them, into numba's cache; returns one record per kernel
-    (`kernel`, `s`, `compiled`) in the order they finished. `progress(done)` after each. Raises RuntimeError with
-    the failing process's error."""
+    predictions need, in `workers` processes sharing them, into numba's cache; returns one record per kernel and
+    argument types (`kernel`, `s`, `compiled`: whether this process compiled anything for it, else it was loaded
+    from the cache or compiled earlier as another kernel's callee) in the order they finished; `progress(done)`
+    after each. Raises RuntimeError, in one line, where a process fails (its traceback as the error's note) or
+    dies, or where the processes disagree on what to compile; the others are then stopped."""
     import multiprocessing
+    import queue
 
     ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no threads, no state of the caller
     counter, results = ctx.Value("i", 0), ctx.Queue()
@@ -262,23 +316,44 @@ def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> 
     for proc in procs:
         proc.start()
     done: list[dict[str, Any]] = []
+    lists: dict[int, list[str]] = {}
+    finished: set[int] = set()
     try:
-        running = workers
-        while running:
-            message = results.get()
-            if message[0] == "kernel":
-                done.append({"kernel": message[1], "s": round(message[2], 3), "compiled": message[3]})
+        while len(finished) < workers:
+            try:
+                worker, kind, *rest = results.get(timeout=0.5)
+            except queue.Empty:
+                for i, proc in enumerate(procs):
+                    if i not in finished and proc.exitcode is not None:
+                        how = (f"killed by signal {-proc.exitcode}" if proc.exitcode < 0 else
+                               f"exit status {proc.exitcode}")
+                        raise RuntimeError(f"compiling kemp's kernels: process {i} of {workers} died ({how}; out "
+                                           "of memory?)") from None
+                continue
+            if kind == "kernel":
+                done.append({"kernel": rest[0], "s": round(rest[1], 3), "compiled": rest[2]})
                 if progress is not None:
                     progress(len(done))
-            elif message[0] == "error":
-                raise RuntimeError(f"compiling kemp's kernels: {message[1]}")
+            elif kind == "list":
+                lists[worker] = rest[0]
+                if any(other != rest[0] for other in lists.values()):
+                    raise RuntimeError("compiling kemp's kernels: the processes recorded different kernel calls")
+            elif kind == "error":
+                error = RuntimeError(f"compiling kemp's kernels: {rest[0]}")
+                if sys.version_info >= (3, 11):  # shown after the one line with -v/--verbose
+                    error.add_note(f"in process {worker} of {workers}:\n{rest[1]}")
+                raise error
             else:
-                running -= 1
+                finished.add(worker)
     finally:
         for proc in procs:
             if proc.is_alive():
-                proc.terminate()
-            proc.join()
+                proc.terminate()  # ends through its cleanup, between two of numba's steps
+        for proc in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()  # still inside one compile: its temporary folder is left to the OS's cleaning
+                proc.join()
     return done
 
 

@@ -17,6 +17,7 @@ from kemp_cli._common import (
     progress_option,
     quiet_option,
     show_progress,
+    sigterm_as_interrupt,
     verbose_option,
     version_option,
     workers_option,
@@ -27,8 +28,9 @@ from kemp_data.cores import usable_cores
 
 @click.command(cls=FastExitCommand, context_settings=CONTEXT)
 @version_option
-@workers_option("Processes that share the compiling [default: one per usable core].", default=None)
-@json_option("Write each kernel (its name, seconds, whether it was compiled or loaded from the cache)")
+@workers_option("Processes that share the compiling [default: one per usable core]; the cache is the same for any "
+                "number.", default=None)
+@json_option("Write each kernel and argument types (its name, seconds, whether this run compiled it)")
 @progress_option
 @quiet_option
 @verbose_option
@@ -48,16 +50,17 @@ def main(workers: int | None, json_path: Path | None, progress: bool | None, qui
 
     output = Output(quiet, json_path)
     processes = workers if workers is not None else max(1, usable_cores())
-    with fail_on_error():
+    with fail_on_error(), sigterm_as_interrupt():
         start = time.perf_counter()
         with count_bar(desc="compiling", unit="kernel", disable=not show_progress(progress, quiet)) as update:
             kernels = compile_all(processes, update)
         wall = time.perf_counter() - start
-    compiled = sum(k["compiled"] for k in kernels)
-    output.json({"workers": processes, "wall_s": round(wall, 3), "compiled": compiled,
-                 "loaded": len(kernels) - compiled, "kernels": kernels})
+        compiled = sum(k["compiled"] for k in kernels)
+        output.json({"workers": processes, "wall_s": round(wall, 3), "compiled": compiled,
+                     "loaded": len(kernels) - compiled, "kernels": kernels})
     output.say(f"{len(kernels)} kernels ready in numba's cache ({compiled} compiled now, {len(kernels) - compiled} "
-               f"loaded) in {wall:.1f} s on {processes} processes: kemp-preprocess womd and kemp-score load them")
+               f"loaded) in {wall:.1f} s, {processes} process{'es' if processes > 1 else ''}: kemp-preprocess womd and "
+               "kemp-score load them")
 
 if __name__ == "__main__":
     sys.exit(main())

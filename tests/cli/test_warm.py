@@ -242,3 +242,82 @@ def test_kemp_compile_leaves_the_commands_nothing_to_compile(tmp_path: Path) -> 
     second = json.loads(again.stdout)
     assert second["compiled"] == 0 and second["loaded"] == len(second["kernels"]) >= len(names)
     assert second["workers"] == 1
+
+
+def _kemp_compile_workers(pid: int, count: int, timeout: float = 120) -> list[int]:
+    """The spawned worker processes of the kemp-compile process `pid`, once `count` of them run."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        workers = [int(c) for c in children
+                   if "spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")]
+        if len(workers) >= count:
+            return workers
+        time.sleep(0.05)
+    raise AssertionError("kemp-compile started no workers")
+
+
+@pytest.mark.slow  # kemp-compile on an empty cache, a worker killed mid-way
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the workers in /proc")
+def test_kemp_compile_says_so_in_one_line_when_a_worker_dies(tmp_path: Path) -> None:
+    """A worker killed (the OOM killer, kill -9) sends nothing: kemp-compile notices, stops the other, says so in
+    one line and exits 1, leaving no process behind."""
+    import signal
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("kemp-compile")), "-j", "2"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers = _kemp_compile_workers(proc.pid, 2)
+    os.kill(workers[1], signal.SIGKILL)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, err
+    assert err.strip().count("\n") == 0 and "died (killed by signal 9" in err, err
+    assert out == ""
+    assert all(not Path(f"/proc/{w}").exists() or "zombie" in Path(f"/proc/{w}/status").read_text()
+               for w in workers)
+
+
+@pytest.mark.slow  # kemp-compile on an empty cache, stopped mid-way
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the workers in /proc")
+def test_kemp_compile_stopped_by_sigterm_leaves_nothing_behind(tmp_path: Path) -> None:
+    """SIGTERM (a scheduler's stop) is an interrupt: exit 130, the workers stopped, their folders removed."""
+    import signal
+
+    (tmp_path / "tmp").mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp")}
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("kemp-compile")), "-j", "2"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers = _kemp_compile_workers(proc.pid, 2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert all(not Path(f"/proc/{w}").exists() for w in workers)
+    assert not list((tmp_path / "tmp").glob("kemp-compile-*"))
+
+
+def test_recorded_arguments_keep_their_type_and_not_later_changes() -> None:
+    """A recorded array is a copy with its numba type (a read-only array is another type): what a later step
+    writes into the caller's array does not reach the call kemp-compile or the helper makes from it."""
+    import kemp_cli._warm as warm
+
+    data = np.arange(4.0)
+    frozen = np.arange(3)
+    frozen.flags.writeable = False
+    calls: list = []
+    with warm._kernels_in_python([_last], calls):
+        _last(data), _last(frozen)
+    data[:] = -1
+    (_, (kept,), _), (_, (kept_frozen,), _) = calls
+    assert kept.tolist() == [0.0, 1.0, 2.0, 3.0] and numba.typeof(kept) == numba.typeof(data)
+    assert not kept_frozen.flags.writeable and numba.typeof(kept_frozen) == numba.typeof(frozen)
+
+
+def test_each_kernel_is_one_unit_of_work() -> None:
+    """kemp-compile hands out kernels, not calls: all of a kernel's signatures in one process (numba's cache
+    index of a kernel is rewritten without a lock)."""
+    import kemp_cli._warm as warm
+
+    calls = [(_last, (1,), {}), (_inner, (1,), {}), (_last, (1.0,), {}), (_outer, (2,), {})]
+    assert [[c[1] for c in unit] for unit in warm._units(calls)] == [[(1,), (1.0,)], [(1,)], [(2,)]]
