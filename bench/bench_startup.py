@@ -147,7 +147,8 @@ else:
     from kemp_data.womd import decode_scenario
     from kemp_data.womd.synthetic import warm_up_payload
     decode_scenario(warm_up_payload(1), "numba", tracks_only=True)
-    TASKS["score"](work)
+    for step in TASKS["score"](work):  # its steps (here their kernels compile as they are called)
+        step()
 total = time.perf_counter() - t
 # numba's own timing of its compiler passes (each compile's metadata): type inference (which includes compiling
 # the callees it resolves) and native lowering (LLVM IR, LLVM's optimization and machine code), per kernel
