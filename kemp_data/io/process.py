@@ -2,8 +2,8 @@
 
 The teardown frees every module and object, numba's, LLVM's and Arrow's included (a quarter of a second or
 more, docs/benchmarks.md#start-up), after the work and its output are done. Used where every other exit step
-has already run: the last `atexit` handler of a kemp console script (kemp_cli/_exit.py) and of a scoring
-worker (kemp_metrics/io/sources.py).
+has already run: the last `atexit` handler of a kemp console script (kemp_cli/_exit.py), of a scoring worker
+(kemp_metrics/io/workers.py) and of the scoring workers' fork server (kemp_metrics/score/worker_kernels.py).
 """
 
 from __future__ import annotations

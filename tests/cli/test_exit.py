@@ -78,3 +78,20 @@ def test_stdout_that_cannot_be_flushed_exits_as_cpython_does() -> None:
             "    def flush(self): raise BrokenPipeError(32, 'Broken pipe')\n"
             "sys.stdout = Closed()\nfast._status[:] = [0]\n")
     assert _python(code).returncode == BROKEN_STDOUT
+
+
+IMPORT_ALL = """
+import importlib, pkgutil, sys
+for package in ("kemp_data", "kemp_metrics", "kemp_cli", "kemp_viz", "kemp_model"):
+    root = importlib.import_module(package)
+    for module in pkgutil.walk_packages(root.__path__, package + "."):
+        importlib.import_module(module.name)
+sys.exit(3)
+"""
+
+
+def test_importing_every_kemp_module_leaves_a_programs_exit_status_as_it_was() -> None:
+    """No module arms an exit of its own when imported (the scoring fork server's preload once did, in any
+    process: a test importing every module then made pytest exit 0 whatever had failed)."""
+    proc = _python(IMPORT_ALL)
+    assert proc.returncode == 3, proc.stderr[-2000:]

@@ -140,6 +140,8 @@ if __name__ == "__main__":
     with womd_workers(2, PRELOAD) as pool:
         probe = "len(__import__('kemp_data.womd._wire', fromlist=['_decode'])._decode.overloads)"
         print([pool.submit(eval, probe).result() for _ in range(2)])
+        server = "__import__('kemp_metrics.score.worker_kernels', fromlist=['in_fork_server']).in_fork_server()"
+        print(pool.submit(eval, server).result(), eval(server))  # forked from the server (its command line), here
 """
 
 
@@ -150,7 +152,7 @@ def test_workers_forked_from_the_server_start_with_its_kernels(tmp_path, warm_ca
     proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, check=False,
                           env=warm_cache)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "[1, 1]"
+    assert proc.stdout.strip().splitlines() == ["[1, 1]", "True False"]
 
 
 def test_few_raw_files_are_cut_into_spans_so_that_the_workers_finish_together(synthetic_raw, synthetic_shards,
