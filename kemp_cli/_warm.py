@@ -5,7 +5,7 @@ every later run. On a cold cache a WOMD command compiles the wire decoder first,
 other kernels after it. `compile_ahead` says so in one line and, where both are to compile, starts a helper
 process (``python -m kemp_cli._warm TASK``) that meanwhile compiles those other kernels. The helper runs the
 command's steps on one tiny synthetic scenario (decoded with the protobuf reference decoder instead) once with
-every kemp kernel running as its plain Python function (a tenth of a second), recording each kernel call made
+every kemp kernel running as its plain Python function (on the tiny scenario, quick), recording each kernel call made
 from outside a kernel with its very arguments; then it compiles the kernels by calling them with those
 arguments, so with the command's own types, in the reverse of the order the command needs them. The command,
 done with its decoder, needs them first first: the two meet in the middle instead of compiling the same

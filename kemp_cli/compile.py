@@ -49,7 +49,7 @@ def main(workers: int | None, json_path: Path | None, progress: bool | None, qui
     from kemp_cli._warm import compile_all
 
     output = Output(quiet, json_path)
-    processes = workers if workers is not None else max(1, usable_cores())
+    processes = workers if workers is not None else usable_cores()
     with fail_on_error(), sigterm_as_interrupt():
         start = time.perf_counter()
         with count_bar(desc="compiling", unit="kernel", disable=not show_progress(progress, quiet)) as update:
