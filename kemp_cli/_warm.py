@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -194,18 +195,21 @@ def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[Non
     if not (decoder_cold and rest_cold) or usable_cores() < 2 or os.environ.get(ENV_SWITCH, "1") == "0":
         yield
         return
-    helper = subprocess.Popen([sys.executable, "-m", "kemp_cli._warm", task], stdin=subprocess.DEVNULL,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        yield
-    finally:
-        if helper.poll() is None:
-            helper.terminate()  # the helper cleans up on SIGTERM (its temporary folder), between numba's steps
-            try:
-                helper.wait(timeout=2)
-            except subprocess.TimeoutExpired:  # inside one long compile: not worth waiting for
-                helper.kill()
-        helper.wait()
+    # The helper works in a folder of its own inside this one, which goes when the helper has ended, however
+    # it ended (killed inside a compile, it cannot remove its own).
+    with tempfile.TemporaryDirectory(prefix="kemp-warm-", ignore_cleanup_errors=True) as owner:
+        helper = subprocess.Popen([sys.executable, "-m", "kemp_cli._warm", task, owner], stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            yield
+        finally:
+            if helper.poll() is None:
+                helper.terminate()  # the helper ends through its cleanup on SIGTERM, between numba's steps
+                try:
+                    helper.wait(timeout=2)
+                except subprocess.TimeoutExpired:  # inside one long compile: not worth waiting for
+                    helper.kill()
+            helper.wait()
 
 
 # --- kemp-compile: every kernel of the main job compiled now, over several processes ---------------------------------
@@ -240,11 +244,12 @@ def _describe(calls: Sequence[Call]) -> list[str]:
             for k, args, _ in calls]
 
 
-def _share(worker: int, counter: Any, results: Any) -> None:
+def _share(worker: int, counter: Any, results: Any, owner: str) -> None:
     """One kemp-compile process. Worker 0 compiles the wire decoder first (it cannot run as a Python function: its
     byte loads are numba intrinsics); then each takes the next kernel (`_units` of `compile_order` of scoring's
     and the conversion's steps, the same list in every process: each sends its description first, which the
-    parent compares) until none is left. Messages, each with the worker's number: ("list", descriptions),
+    parent compares) until none is left. It works in a folder of its own inside `owner` (the parent's, removed
+    by the parent). Messages, each with the worker's number: ("list", descriptions),
     ("kernel", name, seconds, compiled), then ("done",) or ("error", one line, traceback). Ctrl-C is the
     parent's (ignored here); SIGTERM ends the process through its cleanup."""
     import signal
@@ -273,8 +278,7 @@ def _share(worker: int, counter: Any, results: Any) -> None:
         results.put((worker, "kernel", name, time.perf_counter() - start, compiles[0] > before))
 
     try:
-        with tempfile.TemporaryDirectory(prefix="kemp-compile-") as tmp:
-            work = Path(tmp)
+        with _stoppable_folder("kemp-compile-", owner) as work:
             steps = [*_scoring_steps(work), *_conversion_steps(work)]
             if worker == 0:
                 decode, decode_tracks = _decoder_steps()
@@ -308,11 +312,19 @@ def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> 
     after each. Raises RuntimeError, in one line, where a process fails (its traceback as the error's note) or
     dies, or where the processes disagree on what to compile; the others are then stopped."""
     import multiprocessing
-    import queue
 
     ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no threads, no state of the caller
     counter, results = ctx.Value("i", 0), ctx.Queue()
-    procs = [ctx.Process(target=_share, args=(i, counter, results), daemon=True) for i in range(workers)]
+    with tempfile.TemporaryDirectory(prefix="kemp-compile-", ignore_cleanup_errors=True) as owner:
+        procs = [ctx.Process(target=_share, args=(i, counter, results, owner), daemon=True) for i in range(workers)]
+        return _collect(procs, results, progress)
+
+
+def _collect(procs: list[Any], results: Any, progress: Callable[[int], None] | None) -> list[dict[str, Any]]:
+    """`compile_all`'s parent: start the processes, gather their messages, stop them all at the end."""
+    import queue
+
+    workers = len(procs)
     for proc in procs:
         proc.start()
     done: list[dict[str, Any]] = []
@@ -352,7 +364,7 @@ def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> 
         for proc in procs:
             proc.join(timeout=5)
             if proc.is_alive():
-                proc.kill()  # still inside one compile: its temporary folder is left to the OS's cleaning
+                proc.kill()  # still inside one compile (compile_all then removes its folder)
                 proc.join()
     return done
 
@@ -361,19 +373,50 @@ _stopped: list[int] = []
 
 
 def _stop(signum: int, frame: object) -> None:
+    """SIGTERM: stop what runs, once (a second signal does not interrupt the cleanup of the first)."""
+    if _stopped:
+        return
     _stopped.append(signum)
     raise SystemExit(0)
 
 
+@contextlib.contextmanager
+def _stoppable_folder(prefix: str, parent: str | None = None) -> Iterator[Path]:
+    """A temporary folder (in `parent`, else the system's) that is removed however the process ends short of
+    SIGKILL: SIGTERM (`_stop`) is held back while the folder is made and while it is removed, so that it neither
+    lands between the folder's making and this process knowing it nor interrupts the removal (a SIGTERM held
+    back is raised once the folder is gone). The caller has set `_stop` as the SIGTERM handler."""
+    term = {signal.SIGTERM}
+    signal.pthread_sigmask(signal.SIG_BLOCK, term)
+    try:
+        folder = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
+        raise
+    try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, term)  # a SIGTERM held back meanwhile is raised here
+        yield folder
+    finally:
+        signal.pthread_sigmask(signal.SIG_BLOCK, term)
+        try:
+            shutil.rmtree(folder, ignore_errors=True)
+            if folder.exists():
+                print(f"kemp: could not remove the temporary folder {folder}", file=sys.stderr)
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, term)
+
+
 def main(argv: list[str]) -> int:
-    """The helper: run one task on a tiny synthetic scenario in a temporary folder (removed on SIGTERM too).
+    """The helper (``python -m kemp_cli._warm TASK [FOLDER]``): run one task on a tiny synthetic scenario in a
+    temporary folder (inside FOLDER where given: the command's, which it removes whatever became of the helper),
+    removed on SIGTERM too.
     Stopped, it exits with 0 whatever it was doing (the SystemExit may surface as another error, e.g. an
     ImportError when the signal lands in an extension module's import)."""
-    (task,) = argv
+    task, *owner = argv  # the folder to work in (the command's), else the system's temporary folder
     signal.signal(signal.SIGTERM, _stop)
     try:
-        with tempfile.TemporaryDirectory(prefix="kemp-warm-") as tmp:
-            _compile(task, Path(tmp))
+        with _stoppable_folder("kemp-warm-", *owner) as work:
+            _compile(task, work)
     except BaseException:
         if _stopped:
             return 0

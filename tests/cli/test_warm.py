@@ -154,7 +154,43 @@ def test_a_stopped_helper_removes_its_folder(tmp_path: Path) -> None:
     helper.send_signal(signal.SIGTERM)
     _, err = helper.communicate(timeout=60)
     assert helper.returncode == 0, err
-    assert not list((tmp_path / "tmp").glob("kemp-warm-*"))
+    left = [str(p) for p in (tmp_path / "tmp").rglob("*")]
+    assert not left, (left, err)
+
+
+def test_a_killed_helper_leaves_nothing_either(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """SIGKILL (the command's last resort, for a helper inside one long compile) runs no cleanup of the helper's:
+    the command made the folder the helper works in and removes it once the helper has ended."""
+    import signal
+    import tempfile
+    import time
+
+    import kemp_cli._warm as warm
+
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(warm, "is_cold", lambda task: (True, True))
+    monkeypatch.setattr(warm, "usable_cores", lambda: 2)
+    monkeypatch.delenv(warm.ENV_SWITCH, raising=False)
+    started: list[subprocess.Popen] = []
+    real = subprocess.Popen
+
+    def spy(*args, **kwargs):
+        started.append(real(*args, **kwargs))
+        return started[-1]
+
+    monkeypatch.setattr(subprocess, "Popen", spy)
+    with warm.compile_ahead("preprocess", None):
+        (helper,) = started
+        deadline = time.monotonic() + 60
+        while not list((tmp_path / "tmp").glob("kemp-warm-*/kemp-warm-*")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert list((tmp_path / "tmp").glob("kemp-warm-*/kemp-warm-*")), "the helper never made its folder"
+        helper.send_signal(signal.SIGKILL)
+        helper.wait(timeout=60)
+    assert helper.returncode == -signal.SIGKILL
+    assert not list((tmp_path / "tmp").rglob("*"))
 
 
 # Kernels of this test only (no on-disk cache: each test process compiles them itself).
@@ -263,10 +299,11 @@ def _kemp_compile_workers(pid: int, count: int, timeout: float = 120) -> list[in
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the workers in /proc")
 def test_kemp_compile_says_so_in_one_line_when_a_worker_dies(tmp_path: Path) -> None:
     """A worker killed (the OOM killer, kill -9) sends nothing: kemp-compile notices, stops the other, says so in
-    one line and exits 1, leaving no process behind."""
+    one line and exits 1, leaving no process and no temporary folder behind."""
     import signal
 
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    (tmp_path / "tmp").mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp")}
     proc = subprocess.Popen([str(Path(sys.executable).with_name("kemp-compile")), "-j", "2"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     workers = _kemp_compile_workers(proc.pid, 2)
@@ -277,6 +314,7 @@ def test_kemp_compile_says_so_in_one_line_when_a_worker_dies(tmp_path: Path) -> 
     assert out == ""
     assert all(not Path(f"/proc/{w}").exists() or "zombie" in Path(f"/proc/{w}/status").read_text()
                for w in workers)
+    assert not list((tmp_path / "tmp").rglob("*"))  # the killed worker's folder too (kemp-compile removes it)
 
 
 @pytest.mark.slow  # kemp-compile on an empty cache, stopped mid-way
@@ -294,7 +332,7 @@ def test_kemp_compile_stopped_by_sigterm_leaves_nothing_behind(tmp_path: Path) -
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert all(not Path(f"/proc/{w}").exists() for w in workers)
-    assert not list((tmp_path / "tmp").glob("kemp-compile-*"))
+    assert not list((tmp_path / "tmp").rglob("*"))
 
 
 def test_recorded_arguments_keep_their_type_and_not_later_changes() -> None:
@@ -321,3 +359,28 @@ def test_each_kernel_is_one_unit_of_work() -> None:
 
     calls = [(_last, (1,), {}), (_inner, (1,), {}), (_last, (1.0,), {}), (_outer, (2,), {})]
     assert [[c[1] for c in unit] for unit in warm._units(calls)] == [[(1,), (1.0,)], [(1,)], [(2,)]]
+
+
+def test_a_sigterm_just_after_the_folder_is_made_still_removes_it(tmp_path: Path) -> None:
+    """The narrowest window: SIGTERM arriving the instant the folder exists (before this process holds its name)
+    is held back until the folder is in the `with`, then stops the process, which removes the folder."""
+    script = """
+import os, signal, sys, tempfile
+import kemp_cli._warm as warm
+made = tempfile.mkdtemp
+def mkdtemp(**kwargs):
+    folder = made(**kwargs)
+    os.kill(os.getpid(), signal.SIGTERM)  # lands here
+    return folder
+tempfile.mkdtemp = mkdtemp
+signal.signal(signal.SIGTERM, warm._stop)
+try:
+    with warm._stoppable_folder("kemp-warm-", sys.argv[1]):
+        signal.pause()  # not reached: the SIGTERM is raised as the `with` begins
+finally:
+    print(warm._stopped == [signal.SIGTERM])
+"""
+    proc = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True,
+                          timeout=60, check=False)
+    assert proc.returncode == 0 and proc.stdout == "True\n", proc.stderr
+    assert not list(tmp_path.iterdir())
