@@ -5,8 +5,9 @@
     python bench/bench_startup.py --compile-profile N | --timeline
 
 Runs the main job's two commands on the bundled fixtures (`kemp-preprocess womd fixtures/womd` and
-`kemp-score` of a constant-velocity predictions file), each as a whole process, timed by wall clock (and
-`kemp-compile` on an empty cache, then each command on what it left):
+`kemp-score` of a constant-velocity predictions file) and `kemp-preprocess av2` on 4 synthetic AV2 scenarios,
+each as a whole process, timed by wall clock (and `kemp-compile` on an empty cache, then each command on what
+it left):
 
   - cold: NUMBA_CACHE_DIR is a new empty folder, so every numba kernel the command uses is compiled (a user's
     first run after installing kemp);
@@ -254,19 +255,24 @@ def timeline(json_path: Path | None) -> None:
         _timed([str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out", str(shards), "-q"], setup)
         _timed([str(BIN / "kemp-predict"), "--baseline", "constant-velocity", str(shards), "--out", str(preds), "-q"],
                setup)
+        av2 = work / "av2"
+        _timed([sys.executable, "-c", "import sys; from kemp_data.av2.synthetic import write_synthetic_split; "
+                "write_synthetic_split(sys.argv[1], 4)", str(av2)], setup)
         commands = {"kemp-preprocess womd": [str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out",
                                              str(work / "out"), "-q"],
-                    "kemp-score": [str(BIN / "kemp-score"), str(preds), "-g", str(FIXTURES), "-q"]}
+                    "kemp-score": [str(BIN / "kemp-score"), str(preds), "-g", str(FIXTURES), "-q"],
+                    "kemp-preprocess av2": [str(BIN / "kemp-preprocess"), "av2", str(av2), "--out",
+                                            str(work / "out-av2"), "-q"]}
         for name, args in commands.items():
-            log = work / f"{name.split()[0]}.log"
-            env = {**os.environ, "NUMBA_CACHE_DIR": str(work / f"cache-{name.split()[0]}"),
+            log = work / f"{name.replace(' ', '-')}.log"
+            env = {**os.environ, "NUMBA_CACHE_DIR": str(work / f"cache-{name.replace(' ', '-')}"),
                    "KEMP_BENCH_TIMELINE": str(log),
                    "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
             t0 = time.time()
             wall = _timed(args, env)
             results[name] = {"wall_s": wall, "processes": _timeline_rows(log, t0)}
-    print(f"cold cache, the fixtures; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"Python {platform.python_version()}")
+    print(f"cold cache, the fixtures (AV2: 4 synthetic scenarios); {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, Python {platform.python_version()}")
     for name, r in results.items():
         print(f"\n{name}: {r['wall_s']:.2f} s whole process")
         print("| process (started at s) | kernel compiled (with its callees) | from s | to s | s |")
@@ -284,8 +290,8 @@ def timeline(json_path: Path | None) -> None:
 
 
 def compare_rev(rev: str, rounds: int) -> None:
-    """kemp-preprocess and kemp-score (raw ground truth) of the fixtures, cold and warm, this checkout against
-    `rev`, interleaved."""
+    """kemp-preprocess and kemp-score (raw ground truth) of the fixtures, cold and warm, and kemp-compile on an
+    empty cache where both trees have it, this checkout against `rev`, interleaved."""
     # As its console script runs it: the command object called, its arguments in sys.argv (a call of `main`, as
     # click's CliRunner makes, would leave out what the script's call does, e.g. kemp_cli._exit's fast exit).
     code = CHECK_TREE + ("import importlib; command = importlib.import_module(sys.argv[2]).main; "
@@ -296,21 +302,25 @@ def compare_rev(rev: str, rounds: int) -> None:
         _timed([str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out", str(work / "setup-shards"), "-q"], setup)
         _timed([str(BIN / "kemp-predict"), "--baseline", "constant-velocity", str(work / "setup-shards"), "--out",
                 str(preds), "-q"], setup)
-        commands = ("kemp-preprocess", "kemp-score")
-        rows: dict[str, list[float]] = {f"{command}, {name}, {state}": [] for command in commands
-                                        for name in trees for state in ("cold", "warm")}
+        states = {"kemp-preprocess": ("cold", "warm"), "kemp-score": ("cold", "warm")}
+        if all((tree / "kemp_cli" / "compile.py").is_file() for tree in trees.values()):
+            states["kemp-compile"] = ("cold",)
+        rows: dict[str, list[float]] = {f"{command}, {name}, {state}": [] for command in states
+                                        for name in trees for state in states[command]}
         for r in range(rounds):
             for name, tree in trees.items():
-                for command in commands:
+                for command in states:
                     env = tree_env(tree, NUMBA_CACHE_DIR=str(work / f"cache-{r}-{command}-{name}"))
-                    for state in ("cold", "warm"):
+                    for state in states[command]:
                         out = work / f"out-{r}-{state}-{name.replace(' ', '_')}"
                         args = (["kemp_cli.preprocess", "womd", str(tree / "fixtures" / "womd"), "--out", str(out)]
                                 if command == "kemp-preprocess" else
-                                ["kemp_cli.score", str(preds), "-g", str(tree / "fixtures" / "womd")])
+                                ["kemp_cli.score", str(preds), "-g", str(tree / "fixtures" / "womd")]
+                                if command == "kemp-score" else ["kemp_cli.compile"])
                         rows[f"{command}, {name}, {state}"].append(
                             _timed([sys.executable, "-c", code, str(tree), *args, "-q"], env, cwd=tree))
-    print(f"kemp-preprocess womd and kemp-score of the fixtures, {rounds} rounds interleaved; "
+    print(f"kemp-preprocess womd and kemp-score of the fixtures{', kemp-compile' if 'kemp-compile' in states else ''}, "
+          f"{rounds} rounds interleaved; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
     print(f"| {'command, tree, numba cache':<48} | median s | range s |")
     print(f"|{'-' * 50}|---|---|")
@@ -347,31 +357,41 @@ def main() -> None:
             return [str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out", str(work / f"s{i}"), "-q"]
 
         score = [str(BIN / "kemp-score"), str(preds), "-g", str(shards), "-q"]
-        # The inputs of kemp-score, made once with a cache of their own.
+        # The inputs of kemp-score, made once with a cache of their own; and 4 synthetic AV2 scenarios.
         setup = {**base, "NUMBA_CACHE_DIR": str(work / "setup-cache")}
+        av2 = work / "av2"
+        _timed([sys.executable, "-c", "import sys; from kemp_data.av2.synthetic import write_synthetic_split; "
+                "write_synthetic_split(sys.argv[1], 4)", str(av2)], setup)
+
+        def preprocess_av2(i: int) -> list[str]:
+            return [str(BIN / "kemp-preprocess"), "av2", str(av2), "--out", str(work / f"a{i}"), "-q"]
+
         _timed([str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out", str(shards), "-q"], setup)
         _timed([str(BIN / "kemp-predict"), "--baseline", "constant-velocity", str(shards), "--out", str(preds), "-q"],
                setup)
 
         rows: dict[str, list[float]] = {k: [] for k in (
             "import kemp_cli.preprocess", "kemp-preprocess, cold cache", "kemp-preprocess, warm cache",
-            "kemp-score, cold cache", "kemp-score, warm cache", "kemp-compile, cold cache",
-            "kemp-preprocess, after kemp-compile", "kemp-score, after kemp-compile")}
+            "kemp-score, cold cache", "kemp-score, warm cache", "kemp-preprocess av2, cold cache",
+            "kemp-preprocess av2, warm cache", "kemp-compile, cold cache", "kemp-preprocess, after kemp-compile",
+            "kemp-score, after kemp-compile", "kemp-preprocess av2, after kemp-compile")}
         for r in range(args.rounds):
             rows["import kemp_cli.preprocess"].append(
                 _timed([sys.executable, "-c", "import kemp_cli.preprocess"], base))
-            for name, cmd in (("kemp-preprocess", preprocess), ("kemp-score", lambda i: score)):
-                env = {**base, "NUMBA_CACHE_DIR": str(work / f"cache-{name}-{r}")}
+            for name, cmd in (("kemp-preprocess", preprocess), ("kemp-score", lambda i: score),
+                              ("kemp-preprocess av2", preprocess_av2)):
+                env = {**base, "NUMBA_CACHE_DIR": str(work / f"cache-{name.replace(' ', '-')}-{r}")}
                 rows[f"{name}, cold cache"].append(_timed(cmd(2 * r), env))
                 rows[f"{name}, warm cache"].append(_timed(cmd(2 * r + 1), env))
             env = {**base, "NUMBA_CACHE_DIR": str(work / f"cache-compile-{r}")}  # kemp-compile, then the commands
             rows["kemp-compile, cold cache"].append(_timed([str(BIN / "kemp-compile"), "-q"], env))
             rows["kemp-preprocess, after kemp-compile"].append(_timed(preprocess(1000 + r), env))
             rows["kemp-score, after kemp-compile"].append(_timed(score, env))
+            rows["kemp-preprocess av2, after kemp-compile"].append(_timed(preprocess_av2(1000 + r), env))
 
     print(f"start-up, {args.rounds} rounds; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"Python {platform.python_version()}")
-    print(f"| {'command (whole process, 4 fixture scenarios)':<48} | median s | range s |")
+    print(f"| {'command (whole process, 4 fixture or AV2 scenarios)':<48} | median s | range s |")
     print(f"|{'-' * 50}|---|---|")
     for name, values in rows.items():
         print(f"| {name:<48} | {statistics.median(values):8.2f} | {min(values):.2f}-{max(values):.2f} |")

@@ -15,8 +15,8 @@ each kernel has one signature (tests/cli/test_kernel_specializations.py), so bot
 command never waits for the helper: one still running when the command ends is stopped. On a warm cache
 nothing happens at all, and ``KEMP_COMPILE_AHEAD=0`` turns the helper off.
 
-`compile_all` (``kemp-compile``) compiles every kernel of both commands before any run, the same recorded calls
-shared out over one process per core (docs/benchmarks.md#kemp-compile).
+`compile_all` (``kemp-compile``) compiles every kernel of both commands (every dataset) before any run, the same
+recorded calls shared out over one process per core (docs/benchmarks.md#kemp-compile).
 """
 
 from __future__ import annotations
@@ -60,6 +60,29 @@ def _conversion_steps(work: Path) -> list[Step]:
             lambda: convert_womd([raw], work / "shards-table", options=table, decoder="protobuf")]
 
 
+def _av1_conversion_steps(work: Path) -> list[Step]:
+    """What kemp-preprocess av1 runs: one synthetic sequence with its city's vector map (the map's kernels are
+    the ones it needs last)."""
+    from kemp_data.av1.synthetic import write_city_map, write_synthetic_sequences
+    from kemp_data.conversion import convert_av1
+
+    maps = work / "av1-maps"
+    write_city_map(maps, blocks=3)
+    raw = write_synthetic_sequences(work / "av1", 1, num_tracks=6, extent_m=300.0)
+    return [lambda: convert_av1(raw, work / "shards-av1", map_dir=maps)]
+
+
+def _av2_conversion_steps(work: Path) -> list[Step]:
+    """What kemp-preprocess av2 runs: one synthetic scenario."""
+    import numpy as np
+
+    from kemp_data.av2.synthetic import write_synthetic_scenario
+    from kemp_data.conversion import convert_av2
+
+    raw = write_synthetic_scenario(work / "av2", np.random.default_rng(0), num_tracks=8)
+    return [lambda: convert_av2([raw], work / "shards-av2")]
+
+
 def _scoring_steps(work: Path) -> list[Step]:
     """What kemp-score runs after decoding: the Scene checks, the tracks, matching, the metrics."""
     from kemp_metrics.score.warmup import warm_scoring
@@ -67,9 +90,21 @@ def _scoring_steps(work: Path) -> list[Step]:
     return [lambda: warm_scoring("protobuf", evaluate=True)]
 
 
+def _argoverse_steps(work: Path) -> list[Step]:
+    """What kemp-score --dataset av1 / av2 runs (kemp-preprocess av1 / av2 runs the conversion's kernels, with
+    the same types: `_conversion_steps` compiles them)."""
+    from kemp_metrics.score.warmup_argoverse import warm_argoverse_scoring
+
+    return [lambda: warm_argoverse_scoring(work / "argoverse")]
+
+
 # A task's steps: the first is what the command runs by default; the kernels of the later ones that the first
 # does not call are compiled after all of the first's.
-TASKS: dict[str, Callable[[Path], list[Step]]] = {"preprocess": _conversion_steps, "score": _scoring_steps}
+# The Argoverse conversions' kernels are the WOMD conversion's after its decoder (kemp-compile compiles them
+# with those); a first run of theirs gets a helper of its own, which compiles only what they call.
+TASKS: dict[str, Callable[[Path], list[Step]]] = {"preprocess": _conversion_steps, "score": _scoring_steps,
+                                                   "preprocess-av1": _av1_conversion_steps,
+                                                   "preprocess-av2": _av2_conversion_steps}
 
 
 def _kemp_kernels() -> list[Any]:
@@ -161,7 +196,7 @@ def _compile(task: str, work: Path) -> None:
 
 def _rest_in_cache(task: str) -> bool:
     """Whether the kernels `task` needs after the decoder are cached (judged by its main one)."""
-    if task == "preprocess":
+    if task.startswith("preprocess"):
         from kemp_data.vectorize.sample import kernels_in_cache
     else:
         from kemp_metrics.womd.metrics import kernels_in_cache
@@ -177,22 +212,24 @@ def is_cold(task: str) -> tuple[bool, bool]:
 
 
 @contextlib.contextmanager
-def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[None]:
+def compile_ahead(task: str, note: Callable[[str], None] | None, *, decoder: bool = True) -> Iterator[None]:
     """Around a command's work. Where its kernels are not in numba's cache: the one-line note (where `note` is
-    given: the commands give it where they show their progress bar), and, where the decoder and the rest are
-    both to compile and there are two cores or more, the helper for `task` (a TASKS key). The command never
-    waits for the helper: when it ends, done or failed, a helper still running is stopped (what it had not
-    finished, a later run compiles)."""
+    given: the commands give it where they show their progress bar), and, where the kernels after the decoder
+    are to compile and there are two cores or more, the helper for `task` (a TASKS key). `decoder`: whether
+    the command runs the wire decoder (the Argoverse conversions run the rest of "preprocess" alone). The
+    command never waits for the helper: when it ends, done or failed, a helper still running is stopped (what
+    it had not finished, a later run compiles)."""
     if task not in TASKS:
         raise ValueError(f"unknown warm-up task {task!r}")
     decoder_cold, rest_cold = is_cold(task)
+    decoder_cold = decoder_cold and decoder
     if not (decoder_cold or rest_cold):
         yield
         return
     if note is not None:
         note("kemp: first run with this numba cache: compiling kemp's kernels for this machine (once; later runs "
              "load them)")
-    if not (decoder_cold and rest_cold) or usable_cores() < 2 or os.environ.get(ENV_SWITCH, "1") == "0":
+    if not rest_cold or usable_cores() < 2 or os.environ.get(ENV_SWITCH, "1") == "0":
         yield
         return
     # The helper works in a folder of its own inside this one, which goes when the helper has ended, however
@@ -246,10 +283,10 @@ def _describe(calls: Sequence[Call]) -> list[str]:
 
 def _share(worker: int, counter: Any, results: Any, owner: str) -> None:
     """One kemp-compile process. Worker 0 compiles the wire decoder first (it cannot run as a Python function: its
-    byte loads are numba intrinsics); then each takes the next kernel (`_units` of `compile_order` of scoring's
-    and the conversion's steps, the same list in every process: each sends its description first, which the
-    parent compares) until none is left. It works in a folder of its own inside `owner` (the parent's, removed
-    by the parent). Messages, each with the worker's number: ("list", descriptions),
+    byte loads are numba intrinsics); then each takes the next kernel (`_units` of `compile_order` of scoring's,
+    the conversion's and Argoverse scoring's steps, the same list in every process: each sends its description
+    first, which the parent compares) until none is left. It works in a folder of its own inside `owner` (the
+    parent's, removed by the parent). Messages, each with the worker's number: ("list", descriptions),
     ("kernel", name, seconds, compiled), then ("done",) or ("error", one line, traceback). Ctrl-C is the
     parent's (ignored here); SIGTERM ends the process through its cleanup."""
     import signal
@@ -279,7 +316,7 @@ def _share(worker: int, counter: Any, results: Any, owner: str) -> None:
 
     try:
         with _stoppable_folder("kemp-compile-", owner) as work:
-            steps = [*_scoring_steps(work), *_conversion_steps(work)]
+            steps = [*_scoring_steps(work), *_conversion_steps(work), *_argoverse_steps(work)]
             if worker == 0:
                 decode, decode_tracks = _decoder_steps()
                 run("kemp_data.womd._wire._decode", lambda: (decode(), decode_tracks()))
@@ -305,12 +342,12 @@ def _share(worker: int, counter: Any, results: Any, owner: str) -> None:
 
 
 def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
-    """Compile (or load, where cached) every kernel kemp-preprocess womd (both map layouts) and kemp-score of WOMD
-    predictions need, in `workers` processes sharing them, into numba's cache; returns one record per kernel and
-    argument types (`kernel`, `s`, `compiled`: whether this process compiled anything for it, else it was loaded
+    """Compile (or load, where cached) every kernel kemp-preprocess (WOMD in both map layouts, AV1, AV2) and kemp-score
+    (WOMD, AV1, AV2) need, in `workers` processes sharing them, into numba's cache; returns one record per kernel
+    and argument types (`kernel`, `s`, `compiled`: whether this process compiled anything for it, else it was loaded
     from the cache or compiled earlier as another kernel's callee) in the order they finished; `progress(done)`
-    after each. Raises RuntimeError, in one line, where a process fails (its traceback as the error's note) or
-    dies, or where the processes disagree on what to compile; the others are then stopped."""
+    after each. Raises RuntimeError, in one line, where a process fails (its traceback as the error's note) or dies,
+    or where the processes disagree on what to compile; the others are then stopped."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no threads, no state of the caller

@@ -35,12 +35,12 @@ from kemp_data.cores import usable_cores
 @quiet_option
 @verbose_option
 def main(workers: int | None, json_path: Path | None, progress: bool | None, quiet: bool) -> None:
-    """Compile the kernels of kemp-preprocess womd (both map layouts) and kemp-score (WOMD) for this machine.
+    """Compile the kernels of kemp-preprocess and kemp-score (WOMD, AV1, AV2) for this machine.
 
     numba compiles each kernel once per machine and numba cache and loads it from the cache in every later run;
     a first run compiles them itself, several seconds more (docs/benchmarks.md#compile-order). Run this once
     after installing, in an image's build or before a cluster job, so that no run pays that; NUMBA_CACHE_DIR
-    chooses the cache, as for every command. The Argoverse commands' kernels still compile on their first run.
+    chooses the cache, as for every command.
 
     \b
     Example:
@@ -59,7 +59,7 @@ def main(workers: int | None, json_path: Path | None, progress: bool | None, qui
         output.json({"workers": processes, "wall_s": round(wall, 3), "compiled": compiled,
                      "loaded": len(kernels) - compiled, "kernels": kernels})
     output.say(f"{len(kernels)} kernels ready in numba's cache ({compiled} compiled now, {len(kernels) - compiled} "
-               f"loaded) in {wall:.1f} s, {processes} process{'es' if processes > 1 else ''}: kemp-preprocess womd and "
+               f"loaded) in {wall:.1f} s, {processes} process{'es' if processes > 1 else ''}: kemp-preprocess and "
                "kemp-score load them")
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from kemp_data.cores import usable_cores
+
 from _support.paths import REPO_ROOT, shared_data_dir
 
 
@@ -198,10 +200,13 @@ def test_bench_startup_timeline(tmp_path: Path) -> None:
     out = run_bench("bench_startup.py", "--timeline", "--json", str(tmp_path / "t.json"))
     assert "| command (0." in out and "| `kemp_data.womd._wire._decode` |" in out
     results = json.loads((tmp_path / "t.json").read_text())
-    assert set(results) == {"kemp-preprocess womd", "kemp-score"}
-    for r in results.values():
+    assert set(results) == {"kemp-preprocess womd", "kemp-score", "kemp-preprocess av2"}
+    for name, r in results.items():
         procs = {p["process"]: p for p in r["processes"]}
-        assert [c["kernel"] for c in procs["command"]["compiles"]][0] == "kemp_data.womd._wire._decode"
+        first = [c["kernel"] for c in procs["command"]["compiles"]][0]
+        assert (first == "kemp_data.womd._wire._decode") == (name != "kemp-preprocess av2"), (name, first)
+        if usable_cores() >= 2:  # each has its helper
+            assert procs["compile-ahead helper"]["compiles"], name
         for p in procs.values():
             assert all(0 <= c["from_s"] <= c["to_s"] <= r["wall_s"] + 1 for c in p["compiles"])
 
@@ -211,6 +216,7 @@ def test_bench_startup_rounds(tmp_path: Path) -> None:
     out = run_bench("bench_startup.py", "--rounds", "1", "--json", str(tmp_path / "s.json"))
     rows = json.loads((tmp_path / "s.json").read_text())
     assert {"kemp-preprocess, cold cache", "kemp-score, warm cache", "kemp-compile, cold cache",
-            "kemp-preprocess, after kemp-compile", "kemp-score, after kemp-compile"} <= set(rows)
+            "kemp-preprocess, after kemp-compile", "kemp-score, after kemp-compile",
+            "kemp-preprocess av2, cold cache", "kemp-preprocess av2, after kemp-compile"} <= set(rows)
     assert all(len(v) == 1 and v[0] > 0 for v in rows.values())
     assert "| kemp-compile, cold cache" in out and "first cached kernel" in out

@@ -76,6 +76,24 @@ def test_the_helper_compiles_all_but_the_decoder(tmp_path: Path) -> None:
     assert made and {name.rsplit(".", 1)[0] for name in made} == {"kemp_data.womd._wire"}, made
 
 
+@pytest.mark.slow  # cold compiles of the Argoverse conversions' kernels, twice
+def test_the_argoverse_helpers_take_the_commands_types(tmp_path: Path) -> None:
+    """The helper of kemp-preprocess av1 (with a city map) and of av2, run on an empty cache, leaves the command
+    nothing to compile."""
+    from kemp_data.av1.synthetic import write_city_map, write_synthetic_sequences
+    from kemp_data.av2.synthetic import write_synthetic_split
+
+    write_city_map(tmp_path / "maps")
+    write_synthetic_sequences(tmp_path / "av1", 2)
+    write_synthetic_split(tmp_path / "av2", 2)
+    for dataset, extra in (("av1", ["--map-dir", str(tmp_path / "maps")]), ("av2", [])):
+        cache = tmp_path / f"cache-{dataset}"
+        helper = run(["-m", "kemp_cli._warm", f"preprocess-{dataset}"], cache)
+        assert helper.returncode == 0, helper.stderr
+        assert compiled_by("kemp_cli.preprocess", [dataset, str(tmp_path / dataset), "--out",
+                                                   str(tmp_path / f"{dataset}-shards"), "-q", *extra], cache) == []
+
+
 @pytest.mark.slow  # cold compiles of kemp-preprocess
 def test_a_cold_cache_says_so_once_where_progress_is_shown(tmp_path: Path) -> None:
     """Like the progress bar: on a terminal or with --progress (captured here, so --progress), never with -q;
@@ -102,7 +120,9 @@ def test_a_cold_cache_says_so_once_where_progress_is_shown(tmp_path: Path) -> No
 
 def test_the_helper_is_stopped_when_the_command_ends(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The command never waits for its helper: done or failed, a helper still running is stopped (no process
-    left behind); no helper where only part is to compile, on one core, or when switched off."""
+    left behind); a helper wherever the kernels after the decoder are to compile, none where only the decoder
+    is, on one core, or when switched off; for a command without the decoder (the Argoverse conversions) its
+    cache does not count."""
     import kemp_cli._warm as warm
 
     cold = [(True, True)]
@@ -124,18 +144,28 @@ def test_the_helper_is_stopped_when_the_command_ends(tmp_path: Path, monkeypatch
     assert len(started) == 2 and started[1].poll() is not None and len(notes) == 1  # no note without `note`
     with pytest.raises(ValueError, match="unknown warm-up task"), warm.compile_ahead("nope", notes.append):
         pass
-    for state, cores, switch in (((False, True), 2, "1"), ((True, False), 2, "1"), ((True, True), 1, "1"),
-                                 ((True, True), 2, "0")):
+    for state, cores, switch in (((True, False), 2, "1"), ((True, True), 1, "1"), ((True, True), 2, "0")):
         cold[0] = state
         monkeypatch.setattr(warm, "usable_cores", lambda cores=cores: cores)
         monkeypatch.setenv(warm.ENV_SWITCH, switch)
         with warm.compile_ahead("preprocess", notes.append):
             pass
-    assert len(started) == 2 and len(notes) == 5  # the note each time, never a helper
+    assert len(started) == 2 and len(notes) == 4  # the note each time, never a helper
+    monkeypatch.setattr(warm, "usable_cores", lambda: 2)
+    monkeypatch.setenv(warm.ENV_SWITCH, "1")
+    cold[0] = (False, True)
+    with warm.compile_ahead("preprocess", notes.append):
+        pass
+    with warm.compile_ahead("preprocess-av2", notes.append, decoder=False):
+        pass
+    assert len(started) == 4 and all(p.poll() is not None for p in started) and len(notes) == 6
+    cold[0] = (True, False)
+    with warm.compile_ahead("preprocess-av1", notes.append, decoder=False):
+        pass
     cold[0] = (False, False)
     with warm.compile_ahead("preprocess", notes.append):
         pass
-    assert len(notes) == 5  # warm: nothing
+    assert len(started) == 4 and len(notes) == 6  # warm (for what the command runs): nothing
 
 
 def test_a_stopped_helper_removes_its_folder(tmp_path: Path) -> None:
@@ -249,8 +279,9 @@ def test_compile_order_is_the_first_steps_calls_reversed_then_the_later_steps_ne
 
 @pytest.mark.slow  # every kernel of the main job compiled on an empty cache
 def test_kemp_compile_leaves_the_commands_nothing_to_compile(tmp_path: Path) -> None:
-    """`kemp-compile` on an empty cache, then kemp-preprocess womd (both map layouts) and kemp-score compile
-    nothing; a second kemp-compile loads every kernel and compiles none."""
+    """`kemp-compile` on an empty cache, then kemp-preprocess womd (both map layouts), av1 and av2 and kemp-score
+    (WOMD; AV1 with the DAC; AV2's single-agent task, with the DAC, and multi-world task) compile nothing; a second
+    kemp-compile loads every kernel and compiles none."""
     cache = tmp_path / "cache"
     script = str(Path(sys.executable).with_name("kemp-compile"))
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
@@ -272,12 +303,39 @@ def test_kemp_compile_leaves_the_commands_nothing_to_compile(tmp_path: Path) -> 
                           env=env)
     assert proc.returncode == 0, proc.stderr
     assert compiled_by("kemp_cli.score", [str(preds), "-g", str(FIXTURES), "-q"], cache) == []
+    _argoverse_commands_compile_nothing(tmp_path, cache)
     again = subprocess.run([script, "--json", "-", "-j", "1"], env=env, capture_output=True, text=True, timeout=600,
                            check=False)
     assert again.returncode == 0, again.stderr
     second = json.loads(again.stdout)
     assert second["compiled"] == 0 and second["loaded"] == len(second["kernels"]) >= len(names)
     assert second["workers"] == 1
+
+
+def _argoverse_commands_compile_nothing(tmp_path: Path, cache: Path) -> None:
+    from kemp_data.av1.synthetic import write_city_map, write_synthetic_sequences
+    from kemp_data.av2.synthetic import write_synthetic_split
+
+    maps = tmp_path / "maps"
+    write_city_map(maps)
+    np.save(maps / "MIA_10316_driveable_area_mat_2019_05_28.npy", np.ones((64, 64)))
+    np.save(maps / "MIA_10316_npyimage_to_city_se2_2019_05_28.npy", np.eye(3))
+    write_synthetic_sequences(tmp_path / "av1", 2)
+    write_synthetic_split(tmp_path / "av2", 2)
+    predict = str(Path(sys.executable).with_name("kemp-predict"))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    for dataset, extra, scoring in (("av1", ["--map-dir", str(maps)], [["--map-dir", str(maps)]]),
+                                    ("av2", [], [[], ["--dac"], ["--task", "multi", "--allow-missing"]])):
+        raw, shards = tmp_path / dataset, tmp_path / f"{dataset}-shards"
+        assert compiled_by("kemp_cli.preprocess", [dataset, str(raw), "--out", str(shards), "-q", *extra],
+                           cache) == [], dataset
+        preds = tmp_path / f"{dataset}.parquet"
+        proc = subprocess.run([predict, "--baseline", "constant-velocity", str(shards), "--out", str(preds), "-q"],
+                              capture_output=True, text=True, check=False, env=env)
+        assert proc.returncode == 0, proc.stderr
+        for options in scoring:
+            assert compiled_by("kemp_cli.score", [str(preds), "--dataset", dataset, "-g", str(raw), "-q",
+                                                  *options], cache) == [], (dataset, options)
 
 
 def _kemp_compile_workers(pid: int, count: int, timeout: float = 120) -> list[int]:
