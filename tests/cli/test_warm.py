@@ -375,6 +375,45 @@ def test_kemp_compile_says_so_in_one_line_when_a_worker_dies(tmp_path: Path) -> 
     assert not list((tmp_path / "tmp").rglob("*"))  # the killed worker's folder too (kemp-compile removes it)
 
 
+# Put first on PYTHONPATH: in every process (kemp-compile's spawned workers too), compiling the vectorizer's
+# `signals` kernel raises, as a numba typing or lowering error would.
+BREAK_SIGNALS = """
+from numba.core import event
+
+class _Break(event.Listener):
+    def on_start(self, ev):
+        if ev.data["dispatcher"].py_func.__qualname__ == "signals":
+            raise RuntimeError("injected failure\\nsecond line")
+
+    def on_end(self, ev):
+        pass
+
+event.register("numba:compile", _Break())
+"""
+
+
+@pytest.mark.slow  # kemp-compile on an empty cache until one kernel fails
+def test_kemp_compile_says_so_in_one_line_when_a_kernel_fails(tmp_path: Path) -> None:
+    """A worker whose kernel fails to compile reports it: one line naming the kernel and the error, exit 1, the
+    other worker stopped, no temporary folder left; -v adds the worker's traceback."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(BREAK_SIGNALS)
+    (tmp_path / "tmp").mkdir()
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "TMPDIR": str(tmp_path / "tmp"),
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
+    script = str(Path(sys.executable).with_name("kemp-compile"))
+    proc = subprocess.run([script, "-j", "2"], env=env, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert "kemp_data.vectorize._kernels.signals: RuntimeError: injected failure" in proc.stderr, proc.stderr
+    assert proc.stdout == ""
+    assert not list((tmp_path / "tmp").rglob("*"))
+    verbose = subprocess.run([script, "-j", "1", "-v"], env=env, capture_output=True, text=True, timeout=600,
+                             check=False)
+    assert verbose.returncode == 1 and "Traceback" in verbose.stderr and "in process 0 of 1" in verbose.stderr
+
+
 @pytest.mark.slow  # kemp-compile on an empty cache, stopped mid-way
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the workers in /proc")
 def test_kemp_compile_stopped_by_sigterm_leaves_nothing_behind(tmp_path: Path) -> None:
