@@ -217,6 +217,12 @@ if _log:
 """
 
 
+def _write_av2(folder: Path, env: dict[str, str]) -> None:
+    """4 synthetic AV2 scenarios in folder, written by a child (this bench imports no kemp module itself)."""
+    _timed([sys.executable, "-c", "import sys; from kemp_data.av2.synthetic import write_synthetic_split; "
+            "write_synthetic_split(sys.argv[1], 4)", str(folder)], env)
+
+
 def _timeline_rows(log: Path, t0: float) -> list[dict]:
     """The log's processes, each with its top-level compiles (a kernel and the callees it compiled)."""
     procs: dict[str, dict] = {}
@@ -256,8 +262,7 @@ def timeline(json_path: Path | None) -> None:
         _timed([str(BIN / "kemp-predict"), "--baseline", "constant-velocity", str(shards), "--out", str(preds), "-q"],
                setup)
         av2 = work / "av2"
-        _timed([sys.executable, "-c", "import sys; from kemp_data.av2.synthetic import write_synthetic_split; "
-                "write_synthetic_split(sys.argv[1], 4)", str(av2)], setup)
+        _write_av2(av2, setup)
         commands = {"kemp-preprocess womd": [str(BIN / "kemp-preprocess"), "womd", str(FIXTURES), "--out",
                                              str(work / "out"), "-q"],
                     "kemp-score": [str(BIN / "kemp-score"), str(preds), "-g", str(FIXTURES), "-q"],
@@ -360,8 +365,7 @@ def main() -> None:
         # The inputs of kemp-score, made once with a cache of their own; and 4 synthetic AV2 scenarios.
         setup = {**base, "NUMBA_CACHE_DIR": str(work / "setup-cache")}
         av2 = work / "av2"
-        _timed([sys.executable, "-c", "import sys; from kemp_data.av2.synthetic import write_synthetic_split; "
-                "write_synthetic_split(sys.argv[1], 4)", str(av2)], setup)
+        _write_av2(av2, setup)
 
         def preprocess_av2(i: int) -> list[str]:
             return [str(BIN / "kemp-preprocess"), "av2", str(av2), "--out", str(work / f"a{i}"), "-q"]

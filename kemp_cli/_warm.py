@@ -204,25 +204,23 @@ def _rest_in_cache(task: str) -> bool:
 
 
 def is_cold(task: str) -> tuple[bool, bool]:
-    """(the wire decoder is not in numba's cache, the kernels `task` needs after it are not), for this numba,
-    source and machine."""
+    """(the wire decoder `task`'s command runs is not in numba's cache (never, for the Argoverse conversions: they
+    run none), the kernels `task` needs after it are not), for this numba, source and machine."""
     from kemp_data.womd import decoder_in_cache
 
-    return not decoder_in_cache(), not _rest_in_cache(task)
+    return task in ("preprocess", "score") and not decoder_in_cache(), not _rest_in_cache(task)
 
 
 @contextlib.contextmanager
-def compile_ahead(task: str, note: Callable[[str], None] | None, *, decoder: bool = True) -> Iterator[None]:
+def compile_ahead(task: str, note: Callable[[str], None] | None) -> Iterator[None]:
     """Around a command's work. Where its kernels are not in numba's cache: the one-line note (where `note` is
-    given: the commands give it where they show their progress bar), and, where the kernels after the decoder
-    are to compile and there are two cores or more, the helper for `task` (a TASKS key). `decoder`: whether
-    the command runs the wire decoder (the Argoverse conversions run the rest of "preprocess" alone). The
-    command never waits for the helper: when it ends, done or failed, a helper still running is stopped (what
-    it had not finished, a later run compiles)."""
+    given: the commands give it where they show their progress bar), and, where the kernels after the decoder are to
+    compile and there are two cores or more, the helper for `task` (a TASKS key). The command never waits for the
+    helper: when it ends, done or failed, a helper still running is stopped (what it had not finished, a later run
+    compiles)."""
     if task not in TASKS:
         raise ValueError(f"unknown warm-up task {task!r}")
     decoder_cold, rest_cold = is_cold(task)
-    decoder_cold = decoder_cold and decoder
     if not (decoder_cold or rest_cold):
         yield
         return
@@ -339,15 +337,20 @@ def _share(worker: int, counter: Any, results: Any, owner: str) -> None:
             return
         line = (str(exc).strip().splitlines() or [""])[0]
         results.put((worker, "error", f"{current[0]}: {type(exc).__name__}: {line}", traceback.format_exc()))
+    finally:
+        # The work over (done, failed or stopped): a SIGTERM now (the parent stopping every process after one's
+        # failure) ends this one as it is, not with a SystemExit raised into the interpreter's shutdown, which
+        # prints "Exception ignored" on the command's stderr.
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def compile_all(workers: int, progress: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
-    """Compile (or load, where cached) every kernel kemp-preprocess (WOMD in both map layouts, AV1, AV2) and kemp-score
-    (WOMD, AV1, AV2) need, in `workers` processes sharing them, into numba's cache; returns one record per kernel
-    and argument types (`kernel`, `s`, `compiled`: whether this process compiled anything for it, else it was loaded
-    from the cache or compiled earlier as another kernel's callee) in the order they finished; `progress(done)`
-    after each. Raises RuntimeError, in one line, where a process fails (its traceback as the error's note) or dies,
-    or where the processes disagree on what to compile; the others are then stopped."""
+    """Compile (or load, where cached) every kernel kemp-preprocess (WOMD in both map layouts, AV1, AV2) and
+    kemp-score (WOMD, AV1, AV2) need, in `workers` processes sharing them, into numba's cache; returns one record
+    per kernel and argument types (`kernel`, `s`, `compiled`: whether this process compiled anything for it, else it
+    was loaded from the cache or compiled earlier as another kernel's callee) in the order they finished;
+    `progress(done)` after each. Raises RuntimeError, in one line, where a process fails (its traceback as the
+    error's note) or dies, or where the processes disagree on what to compile; the others are then stopped."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no threads, no state of the caller
@@ -395,8 +398,8 @@ def _collect(procs: list[Any], results: Any, progress: Callable[[int], None] | N
             else:
                 finished.add(worker)
     finally:
-        for proc in procs:
-            if proc.is_alive():
+        for i, proc in enumerate(procs):
+            if i not in finished and proc.is_alive():  # one that said "done" is ending by itself
                 proc.terminate()  # ends through its cleanup, between two of numba's steps
         for proc in procs:
             proc.join(timeout=5)

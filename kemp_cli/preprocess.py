@@ -225,7 +225,7 @@ def av1(inputs: tuple[Path, ...], out: Path, map_dir: Path | None, map_radius: f
         if map_dir is None:
             output.note("note: no --map-dir given, so the samples carry no map (AV1 maps are the city files "
                         "pruned_argoverse_<CITY>_<ID>_vector_map.xml)")
-        with compile_ahead("preprocess-av1", output.note if bar else None, decoder=False), \
+        with compile_ahead("preprocess-av1", output.note if bar else None), \
                 progress_bar(total, disable=not bar) as update:
             summary = convert_av1(inputs, out, config, options, map_dir=map_dir,
                                   targets="agent" if targets == "all" else targets,  # type: ignore[arg-type]
@@ -258,7 +258,7 @@ def av2(inputs: tuple[Path, ...], out: Path, targets: str, per_shard: int, **sha
         config = _config("av2", "all" if targets == "all" else "tracks_to_predict", shared)
         options = _options(shared)
         total = _total_bytes(inputs, PATTERNS)
-        with compile_ahead("preprocess-av2", output.note if bar else None, decoder=False), \
+        with compile_ahead("preprocess-av2", output.note if bar else None), \
                 progress_bar(total, disable=not bar) as update:
             summary = convert_av2(inputs, out, config, options,
                                   targets="focal" if targets == "all" else targets,  # type: ignore[arg-type]

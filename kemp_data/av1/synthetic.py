@@ -130,6 +130,19 @@ def write_city_map(folder: str | os.PathLike[str], city: str = "MIA", *, blocks:
                             grid_city_lanes(blocks=blocks, block_m=block_m, segment_m=segment_m))
 
 
+def write_drivable_raster(folder: str | os.PathLike[str], drivable: np.ndarray, city: str = "MIA") -> Path:
+    """Write an AV1 map_files drivable-area raster (`drivable`: (H, W), 1 where drivable, row y and column x in
+    city metres) and its identity SE(2) as ``<city>_<id>_driveable_area_mat_<date>.npy`` and
+    ``..._npyimage_to_city_se2_...`` in folder; returns the raster's path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    stem = f"{city}_{CITY_IDS.get(city, 1)}"
+    np.save(folder / f"{stem}_npyimage_to_city_se2_2019_05_28.npy", np.eye(3))
+    path = folder / f"{stem}_driveable_area_mat_2019_05_28.npy"
+    np.save(path, np.asarray(drivable, dtype=np.float64))
+    return path
+
+
 def write_synthetic_sequences(folder: str | os.PathLike[str], count: int, *, seed: int = 0, city: str = "MIA",
                               num_tracks: int = 33, test_split: bool = False,
                               extent_m: float = 3000.0) -> list[Path]:

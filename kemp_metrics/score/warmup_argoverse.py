@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from kemp_data.av1.synthetic import write_synthetic_sequences
+from kemp_data.av1.synthetic import write_drivable_raster, write_synthetic_sequences
 from kemp_data.av2.synthetic import write_synthetic_split
-from kemp_metrics.argoverse.config import Dataset
+from kemp_metrics.argoverse.config import Dataset, ForecastingConfig
 from kemp_metrics.io.argoverse.ground_truth import Task, iter_argoverse_ground_truth
 from kemp_metrics.io.argoverse.predictions import predictions_from_arrays, write_argoverse_parquet
 from kemp_metrics.score.argoverse import score_argoverse
@@ -27,16 +27,14 @@ def warm_argoverse_scoring(work: Path) -> None:
     av1 = work / "av1"
     write_synthetic_sequences(av1, 1, num_tracks=4)
     maps = work / "av1-maps"
-    maps.mkdir(exist_ok=True)
-    np.save(maps / "MIA_10316_driveable_area_mat_2019_05_28.npy", np.ones((8, 8)))  # drivable at x, y < 8 m
-    np.save(maps / "MIA_10316_npyimage_to_city_se2_2019_05_28.npy", np.eye(3))
+    write_drivable_raster(maps, np.ones((8, 8)))  # drivable at x, y < 8 m
     av2 = work / "av2"
     write_synthetic_split(av2, 1, num_tracks=6)
     runs: list[tuple[Dataset, Path, Task, dict[str, Any]]] = [
         ("av1", av1, "single", {"map_dir": maps}), ("av2", av2, "single", {}), ("av2", av2, "single", {"dac": True}),
         ("av2", av2, "multi", {})]
     for dataset, ground_truth, task, options in runs:
-        steps = 30 if dataset == "av1" else 60
+        steps = ForecastingConfig.for_dataset(dataset).num_future_steps
         sids: list[str] = []
         tids: list[str] = []
         futures = []

@@ -121,8 +121,7 @@ def test_a_cold_cache_says_so_once_where_progress_is_shown(tmp_path: Path) -> No
 def test_the_helper_is_stopped_when_the_command_ends(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The command never waits for its helper: done or failed, a helper still running is stopped (no process
     left behind); a helper wherever the kernels after the decoder are to compile, none where only the decoder
-    is, on one core, or when switched off; for a command without the decoder (the Argoverse conversions) its
-    cache does not count."""
+    is, on one core, or when switched off."""
     import kemp_cli._warm as warm
 
     cold = [(True, True)]
@@ -156,16 +155,22 @@ def test_the_helper_is_stopped_when_the_command_ends(tmp_path: Path, monkeypatch
     cold[0] = (False, True)
     with warm.compile_ahead("preprocess", notes.append):
         pass
-    with warm.compile_ahead("preprocess-av2", notes.append, decoder=False):
+    with warm.compile_ahead("preprocess-av2", notes.append):
         pass
     assert len(started) == 4 and all(p.poll() is not None for p in started) and len(notes) == 6
-    cold[0] = (True, False)
-    with warm.compile_ahead("preprocess-av1", notes.append, decoder=False):
-        pass
     cold[0] = (False, False)
     with warm.compile_ahead("preprocess", notes.append):
         pass
-    assert len(started) == 4 and len(notes) == 6  # warm (for what the command runs): nothing
+    assert len(started) == 4 and len(notes) == 6  # warm: nothing
+
+
+def test_the_argoverse_conversions_run_no_decoder(tmp_path: Path) -> None:
+    """On an empty cache the WOMD tasks' decoder is cold; the Argoverse conversions' tasks never count it."""
+    script = ("import json, kemp_cli._warm as w; "
+              "print(json.dumps([w.is_cold(t) for t in ('preprocess', 'score', 'preprocess-av1', 'preprocess-av2')]))")
+    proc = run(["-c", script], tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == [[True, True], [True, True], [False, True], [False, True]]
 
 
 def test_a_stopped_helper_removes_its_folder(tmp_path: Path) -> None:
@@ -313,13 +318,12 @@ def test_kemp_compile_leaves_the_commands_nothing_to_compile(tmp_path: Path) -> 
 
 
 def _argoverse_commands_compile_nothing(tmp_path: Path, cache: Path) -> None:
-    from kemp_data.av1.synthetic import write_city_map, write_synthetic_sequences
+    from kemp_data.av1.synthetic import write_city_map, write_drivable_raster, write_synthetic_sequences
     from kemp_data.av2.synthetic import write_synthetic_split
 
     maps = tmp_path / "maps"
     write_city_map(maps)
-    np.save(maps / "MIA_10316_driveable_area_mat_2019_05_28.npy", np.ones((64, 64)))
-    np.save(maps / "MIA_10316_npyimage_to_city_se2_2019_05_28.npy", np.eye(3))
+    write_drivable_raster(maps, np.ones((64, 64)))
     write_synthetic_sequences(tmp_path / "av1", 2)
     write_synthetic_split(tmp_path / "av2", 2)
     predict = str(Path(sys.executable).with_name("kemp-predict"))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kemp_data.av1.synthetic import write_synthetic_sequences
+from kemp_data.av1.synthetic import write_drivable_raster, write_synthetic_sequences
 from kemp_data.av2.synthetic import write_synthetic_split
 from kemp_data.conversion import convert_av1, convert_av2
 from kemp_metrics.argoverse import ForecastingConfig, reference
@@ -186,12 +186,10 @@ def test_ground_truth_errors(tmp_path: Path, av1_raw: list[Path]) -> None:
 
 def _write_rasters(folder: Path, drivable_x_max: float) -> None:
     """AV1-style map_files rasters for MIA and PIT: drivable where city x < drivable_x_max (identity SE(2))."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for city, cid in (("MIA", 10316), ("PIT", 10314)):
+    for city in ("MIA", "PIT"):
         mask = np.zeros((3200, 3200))
         mask[:, 1 : int(drivable_x_max)] = 1.0
-        np.save(folder / f"{city}_{cid}_driveable_area_mat_2019_05_28.npy", mask)
-        np.save(folder / f"{city}_{cid}_npyimage_to_city_se2_2019_05_28.npy", np.eye(3))
+        write_drivable_raster(folder, mask, city)
 
 
 def test_av1_dac_from_rasters(tmp_path: Path, av1_raw: list[Path], av1_shards: list[Path]) -> None:
