@@ -226,8 +226,9 @@ def _sample_processes(root: int, seen: dict[int, dict], t0: float) -> None:
         role = ("main" if p == root else "worker" if parent_role == "fork server" or "multiprocessing.spawn" in cmd
                 else "fork server" if "multiprocessing.forkserver" in cmd
                 else "resource tracker" if "resource_tracker" in cmd else "other")
-        rec = seen.setdefault(p, {"role": role, "started_s": time.perf_counter() - t0})
+        rec = seen.setdefault(p, {"role": role, "started_s": time.perf_counter() - t0, "peak_rss_mb": 0.0})
         rec["cpu_s"] = (int(fields[11]) + int(fields[12])) / _TCK
+        rec["peak_rss_mb"] = max(rec["peak_rss_mb"], _kb(f"/proc/{p}/status", "VmHWM:") / 1024)  # as last sampled
 
 
 def _tree_memory_mb(pid: int) -> tuple[float, float]:
@@ -327,6 +328,8 @@ def best_of(repeat: int, paths: dict[str, Path_]) -> dict[str, dict]:
         best["tree_pss_mb"] = max(r["tree_pss_mb"] for r in rs)
         best["runs"] = len(rs)
         best["walls_s"] = [r["wall_s"] for r in rs]
+        best["role_peak_rss_mb"] = {role: max((p["peak_rss_mb"] for r in rs for p in r["processes"]
+                                               if p["role"] == role), default=None) for role in ("main", "worker")}
         out[name] = best
     return out
 
@@ -394,14 +397,21 @@ def compare_rev(args: argparse.Namespace, nf: int) -> None:
         best = best_of(args.repeat, paths)
     print(f"kemp-score of {nf * PER_FILE:,} scenarios ({units:,} objects), {args.repeat} rounds interleaved; "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
-    print("| tree | best s | median s | range s |")
-    print("|---|---:|---:|---:|")
+    print("| tree | best s | median s | range s | peak RSS, main process (MB) | peak RSS, largest worker (MB) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    memory = {name: rec["role_peak_rss_mb"] for name, rec in best.items()}
     for name, rec in best.items():
-        walls = rec["walls_s"]
-        print(f"| {name} | {min(walls):.2f} | {statistics.median(walls):.2f} | {min(walls):.2f}-{max(walls):.2f} |")
+        walls, mb = rec["walls_s"], memory[name]
+        print(f"| {name} | {min(walls):.2f} | {statistics.median(walls):.2f} | {min(walls):.2f}-{max(walls):.2f} | "
+              f"{_mb(mb['main'])} | {_mb(mb['worker'])} |")
     if args.json:
         args.json.write_text(json.dumps({"rev": args.rev, "scenarios": nf * PER_FILE,
-                                         "walls_s": {name: rec["walls_s"] for name, rec in best.items()}}, indent=2))
+                                         "walls_s": {name: rec["walls_s"] for name, rec in best.items()},
+                                         "peak_rss_mb": memory}, indent=2))
+
+
+def _mb(value: float | None) -> str:
+    return "" if value is None else f"{value:.0f}"
 
 
 def main(argv: list[str] | None = None) -> int:

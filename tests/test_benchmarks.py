@@ -46,6 +46,18 @@ def test_bench_womd_gt_read(tmp_path: Path) -> None:
     assert results["synthetic realistic x 2"]["scenarios"] == 2
 
 
+def test_bench_parquet_read(tmp_path: Path) -> None:
+    out = run_bench("bench_parquet_read.py", "--scenarios", "300", "--rounds", "1", "--workdir", str(tmp_path),
+                    "--json", str(tmp_path / "p.json"))
+    for row in ("| `iter_batches` | True (pyarrow's default) |", "| `iter_batches` | False (`open_parquet`) |",
+                "| `read_predictions` | True (pyarrow's default) |", "| `read_predictions` | False (`open_parquet`) |"):
+        assert row in out
+    runs = json.loads((tmp_path / "p.json").read_text())["runs"]
+    assert runs["iter_batches pre_buffer=False"][0]["after_mb"] < runs["iter_batches pre_buffer=True"][0]["after_mb"]
+    units = {r[0]["units"] for k, r in runs.items() if k.startswith("read_predictions")}
+    assert len(units) == 1 and units.pop() > 300  # both settings read every object
+
+
 @pytest.mark.slow  # two cold numba compiles
 def test_bench_sorting(tmp_path: Path) -> None:
     out = run_bench("bench_sorting.py", "--rounds", "1", "--json", str(tmp_path / "k.json"))
@@ -179,8 +191,10 @@ def test_bench_womd_score_interleaved_and_against_a_revision(tmp_path: Path) -> 
         assert len(row[path]["walls_s"]) == 2 and row[path]["wall_s"] == min(row[path]["walls_s"])
     out = run_bench("bench_womd_score.py", *small, "--rev", "HEAD", "--json", str(tmp_path / "r.json"))
     assert "| this checkout |" in out and "| HEAD |" in out
-    walls = json.loads((tmp_path / "r.json").read_text())["walls_s"]
+    rev = json.loads((tmp_path / "r.json").read_text())
+    walls = rev["walls_s"]
     assert set(walls) == {"this checkout", "HEAD"} and all(len(w) == 2 for w in walls.values())
+    assert all(peaks["main"] > 0 for peaks in rev["peak_rss_mb"].values())
 
 
 @pytest.mark.slow  # a worktree, and evaluate_units compiled twice on empty caches

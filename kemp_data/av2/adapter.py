@@ -23,9 +23,9 @@ import google_crc32c
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from kemp_data.av2.map_json import Av2MapError, find_map_json, read_map_json
+from kemp_data.io.parquet import open_parquet
 from kemp_data.scene import MapFeatures, ObjectType, Scene, SceneError, TrackCategory, Tracks
 
 NUM_HISTORY = 50
@@ -105,7 +105,7 @@ def parse_scenario_parquet(path: str | os.PathLike[str]) -> Av2Scenario:
     if not data:
         raise Av2FormatError(f"{path}: empty file (not a parquet file)")
     try:
-        pf = pq.ParquetFile(pa.BufferReader(data))
+        pf = open_parquet(pa.BufferReader(data))
         schema_names = set(pf.schema_arrow.names)
         missing = [c for c in COLUMNS if c not in schema_names]
         if missing:

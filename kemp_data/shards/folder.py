@@ -28,6 +28,7 @@ import pyarrow.parquet as pq
 from kemp_data import __version__
 from kemp_data.io.arrow import to_numpy
 from kemp_data.io.atomic import write_failure_reason
+from kemp_data.io.parquet import open_parquet
 from kemp_data.scene import ObjectType
 from kemp_data.shards.manifest import (
     EXTENSION,
@@ -559,7 +560,7 @@ def _v1_batches(path: Path, shapes: dict[str, list[int]]) -> Iterator[dict[str, 
         yield {k: v.astype(object) if v.dtype.kind == "U" else v for k, v in data.items()}
         return
     if path.suffix == ".parquet":
-        batches: Iterator[pa.RecordBatch] = pq.ParquetFile(path).iter_batches(batch_size=1024)
+        batches: Iterator[pa.RecordBatch] = open_parquet(path).iter_batches(batch_size=1024)
     else:
         source = pa.memory_map(str(path))
         reader = ipc.open_file(source)

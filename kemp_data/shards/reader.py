@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
-import pyarrow.parquet as pq
 
 from kemp_data.io.arrow import to_numpy
+from kemp_data.io.parquet import ParquetFile, open_parquet
 from kemp_data.shards.manifest import MANIFEST, ShardError, check_size, map_layout, read_manifest, verify_file
 from kemp_data.shards.schema import (
     COLUMNS,
@@ -156,7 +156,7 @@ def _iter_parquet_file(path: Path, batch_size: int,
                        columns: Sequence[str] | None) -> Iterator[dict[str, np.ndarray]]:
     """Batches of a Parquet shard, one row group at a time, every page's CRC checked as it is read."""
     try:
-        pf = pq.ParquetFile(path, page_checksum_verification=True)
+        pf = open_parquet(path, page_checksum_verification=True)
         _check_schema_metadata(path, pf.schema_arrow, SCHEMA_VERSION)
         names = [n for n in dict.fromkeys(columns) if n in pf.schema_arrow.names] if columns else None
         for batch in pf.iter_batches(batch_size=batch_size, columns=names):
@@ -183,7 +183,7 @@ class _Groups:
         """`table`: "maps" for a map table, "samples" for a samples file of map layout "table", None for any."""
         self.path = path
         self._source: pa.MemoryMappedFile | None = None
-        self._pf: pq.ParquetFile | None = None
+        self._pf: ParquetFile | None = None
         self._ipc: ipc.RecordBatchFileReader | None = None
         self._names: list[str] | None = None
         try:
@@ -192,7 +192,7 @@ class _Groups:
                 _check_arrow_magic(path, self._source)
                 self.schema = ipc.open_file(self._source).schema
             else:
-                self._pf = pq.ParquetFile(path, page_checksum_verification=True)
+                self._pf = open_parquet(path, page_checksum_verification=True)
                 self.schema = self._pf.schema_arrow
         except (OSError, pa.ArrowException) as exc:
             self.close()
@@ -407,7 +407,7 @@ def _runs(ids: np.ndarray) -> Iterator[tuple[int, int]]:
 def file_rows(path: Path) -> int:
     """The number of rows of a Parquet, Arrow IPC or NPZ shard file, from its own metadata."""
     if path.suffix == ".parquet":
-        return int(pq.ParquetFile(path).metadata.num_rows)
+        return int(open_parquet(path).metadata.num_rows)
     if path.suffix == ".arrow":
         with pa.memory_map(str(path)) as source:
             reader = ipc.open_file(source)

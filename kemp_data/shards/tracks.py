@@ -22,6 +22,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data.io.arrow import from_numpy, to_numpy
+from kemp_data.io.parquet import open_parquet
 from kemp_data.jit import njit
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import ShardError, read_manifest, verify_file
@@ -307,7 +308,7 @@ def _batches(path: str | os.PathLike[str]) -> Iterator[pa.RecordBatch]:
                     batch.validate(full=True)
                     yield batch
         else:
-            yield from pq.ParquetFile(path, page_checksum_verification=True).iter_batches(batch_size=64)
+            yield from open_parquet(path, page_checksum_verification=True).iter_batches(batch_size=64)
     except (OSError, pa.ArrowException) as exc:
         text = str(exc).strip()
         raise ShardError(f"{path}: not a readable ground-truth tracks table (damaged or truncated?): "

@@ -12,6 +12,7 @@ Reports: `kemp_metrics.score.report`.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import tempfile
@@ -122,6 +123,10 @@ class _SharedPredictions:
         with open(os.path.join(folder, "meta.json"), "w") as f:
             json.dump({"source": preds.source, "kind": preds.kind}, f)
         return _SharedPredictions(folder)
+
+    def trajectories(self) -> np.ndarray:
+        """The saved trajectories, memory-mapped (read-only)."""
+        return np.load(os.path.join(self.folder, "trajectories.npy"), mmap_mode="r")
 
     def load(self) -> tuple[PredictionSet, dict[str, int]]:
         if self.folder not in _LOADED:
@@ -244,6 +249,11 @@ def _run(
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios), preds.scenario_ids
         else:
             shared = _SharedPredictions.save(preds, folder)
+            if not isinstance(predictions, PredictionSet):
+                # Only the workers match and evaluate, from the saved files: this process keeps the points
+                # (most of the predictions' memory: 152 MB of 44,100 scenarios' 161) only as a mapping it
+                # never reads, so its memory holds the per-unit values, not the points.
+                preds = dataclasses.replace(preds, trajectories=shared.trajectories())
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios, shared), shared
         parts = map_ground_truth(ground_truth, scorer, scenario_ids=wanted, pool=pool)
         if pool is not None and evaluate:

@@ -37,6 +37,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from kemp_data.io.atomic import atomic_path
+from kemp_data.io.parquet import open_parquet
 from kemp_data.io.sniff import sniff
 from kemp_metrics.argoverse.config import AV1_FUTURE_STEPS, AV2_FUTURE_STEPS, Dataset
 from kemp_metrics.argoverse.metrics import Forecasts
@@ -231,7 +232,7 @@ def _table(path: Path, columns: Sequence[str], optional: Sequence[str] = ()):
     if not path.is_file():
         raise PredictionError(f"{path}: no such predictions file")
     try:
-        pf = pq.ParquetFile(path)
+        pf = open_parquet(path)
         names = pf.schema_arrow.names
         missing = [c for c in columns if c not in names]
         if missing:
@@ -368,7 +369,7 @@ def read_argoverse_predictions(path: str | os.PathLike[str], dataset: Dataset) -
     if found.kind != "parquet":
         raise PredictionError(f"{path}: {found.what}, not a Parquet predictions file (docs/scoring.md)")
     try:
-        names = pq.ParquetFile(path).schema_arrow.names
+        names = open_parquet(path).schema_arrow.names
     except (pa.ArrowException, OSError) as exc:
         raise PredictionError(f"{path}: not a readable Parquet file ({' '.join(str(exc).split())})") from None
     if "predicted_trajectory_x" in names:

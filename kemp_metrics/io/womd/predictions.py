@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from kemp_data.io.arrow import to_numpy
 from kemp_data.io.fs import folder_files
+from kemp_data.io.parquet import open_parquet
 from kemp_data.io.sniff import sniff
 from kemp_metrics.errors import PredictionError, listed_rows
 from kemp_metrics.io.womd.submission import read_submission
@@ -145,7 +145,7 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
     opened = []
     for file in files:
         try:
-            opened.append(pq.ParquetFile(file))
+            opened.append(open_parquet(file))
         except (pa.ArrowInvalid, OSError) as exc:
             raise PredictionError(f"{file}: not a readable Parquet file ({exc})") from exc
     # Two passes: the scalar columns first (grouping the rows into units and modes), then the points,
@@ -222,6 +222,9 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
     trajectories = np.zeros((u, k, 1, NUM_POINTS, 2), np.float32)
     for file, file_base, out, batch in batches(["x", "y"]):
         trajectories[plan.dest_unit[out], plan.dest_slot[out], 0] = _batch_xy(file, batch, file_base)
+    # Arrow's allocator (mimalloc) keeps what the batches freed: ~200 MB after 44,100 scenarios' file, which
+    # nothing in scoring reuses (docs/benchmarks.md, "Memory of the main process").
+    pa.default_memory_pool().release_unused()
     return plan.build(str(path), unit_scores, trajectories)
 
 

@@ -9,6 +9,7 @@ import pytest
 
 import kemp_metrics.score.womd as womd
 from kemp_metrics.io.womd.ground_truth import iter_ground_truth, load_scenario_tracks, resolve_ground_truth
+from kemp_metrics.io.womd.predictions import read_predictions
 from kemp_metrics.score.womd import score_womd
 from kemp_metrics.womd import MotionMetricsConfig
 
@@ -95,6 +96,31 @@ def test_with_workers_this_process_aggregates_a_first_part_early(noisy, syntheti
     with_workers = score_womd(p16, synthetic_raw, workers=2)
     assert with_workers.to_dict() == base.to_dict()
     assert len(calls) == 2 and 0 < calls[0] < calls[1] == base.evaluation.num_units
+
+
+def test_with_workers_this_process_keeps_the_points_only_as_a_mapping(noisy, synthetic_raw, monkeypatch):
+    """The workers match and evaluate from the saved predictions, so the main process drops the points it read
+    (most of the predictions' memory) for a mapping of the saved file; a PredictionSet a caller passes in is left
+    as it is. The same numbers either way."""
+    _, p16, _ = noisy
+    seen = []
+    real = womd._merge
+
+    def merge(preds, parts, progress):
+        seen.append(preds)
+        return real(preds, parts, progress)
+
+    monkeypatch.setattr(womd, "_merge", merge)
+    base = score_womd(p16, synthetic_raw)
+    with_workers = score_womd(p16, synthetic_raw, workers=2)
+    assert with_workers.to_dict() == base.to_dict()
+    read_here, mapped = seen
+    assert not isinstance(read_here.trajectories, np.memmap)
+    assert isinstance(mapped.trajectories, np.memmap) and not mapped.trajectories.flags.writeable
+    np.testing.assert_array_equal(mapped.trajectories, read_here.trajectories)
+    given = read_predictions(p16)
+    assert score_womd(given, synthetic_raw, workers=2).to_dict() == base.to_dict()
+    assert seen[-1] is given
 
 
 def test_without_a_mode_column_file_order_orders_the_modes(noisy, synthetic_raw, tmp_path):
