@@ -409,19 +409,23 @@ def _compare(args: argparse.Namespace) -> None:
                             out = tmp / "out" / f"{name.replace(' ', '-')}-{t}-{fmt}-{layout}"
                             r = _run(_CONVERT, str(warm), str(out), fmt, layout,
                                      "all" if t == "all" else "tracks_to_predict", str(files[t]), tree=tree)
+                            best_wall = min(r["wall"], conv[key]["best_wall"]) if key in conv else r["wall"]
                             if key not in conv or r["cpu"] < conv[key]["cpu"]:
                                 conv[key] = r
+                            conv[key]["best_wall"] = best_wall  # the least wall time of any round
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
           f"{platform.python_version()}; {args.scenarios} realistic synthetic scenarios per row, 1 worker, best of "
           f"{args.repeat} processes x 3 conversions, the trees interleaved")
     print()
-    print("| targets | format | map layout | tree | CPU ms / scenario | scenarios / CPU-s | kB / scenario |")
-    print("|---|---|---|---|---:|---:|---:|")
+    print("| targets | format | map layout | tree | CPU ms / scenario | scenarios / CPU-s | wall ms / scenario | "
+          "scenarios / s | kB / scenario |")
+    print("|---|---|---|---|---:|---:|---:|---:|---:|")
     for (name, key), r in sorted(conv.items(), key=lambda kv: (kv[0][1], kv[0][0] != "this checkout")):
         t, fmt, layout = key.split("/")
         n = r["scenarios"]
         kb = (r["samples_bytes"] + r["maps_bytes"] + r["tracks_bytes"]) / n / 1e3
-        print(f"| {t} | {fmt} | {layout} | {name} | {1e3 * r['cpu'] / n:.2f} | {n / r['cpu']:.0f} | {kb:.1f} |")
+        print(f"| {t} | {fmt} | {layout} | {name} | {1e3 * r['cpu'] / n:.2f} | {n / r['cpu']:.0f} | "
+              f"{1e3 * r['best_wall'] / n:.2f} | {n / r['best_wall']:.0f} | {kb:.1f} |")
     if args.json:
         args.json.write_text(json.dumps({"compare": {f"{k[0]}: {k[1]}": v for k, v in conv.items()}}, indent=2))
 

@@ -134,6 +134,7 @@ def test_bench_map_layout_against_a_revision(tmp_path: Path) -> None:
     assert "| 2 | arrow | table | this checkout |" in out and "| 2 | parquet | samples | HEAD |" in out
     rows = json.loads((tmp_path / "r.json").read_text())["compare"]
     assert len(rows) == 8 and all(r["scenarios"] == 2 and r["samples"] == 4 for r in rows.values())
+    assert all(0 < r["best_wall"] <= r["wall"] for r in rows.values())
 
 
 def test_bench_womd_score_read_floor(tmp_path: Path) -> None:
