@@ -108,7 +108,6 @@ class Job:
     grouped: bool
     compression: str | None = None  # a codec of writer.COMPRESSIONS[fmt]; None: the format's default
     map_layout: str = "samples"  # or "table": the map in maps/, once per scenario
-    write_thread: bool = False  # each task writes its files on a thread of its own (kemp_data.io.write_thread)
 
 
 def fingerprint(dataset: str, fmt: str, config: VectorizeConfig, extra: dict[str, Any],

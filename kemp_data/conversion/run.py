@@ -40,7 +40,6 @@ from kemp_data.conversion.staging import (
     verify_complete,
 )
 from kemp_data.conversion.worker import write_shard
-from kemp_data.cores import usable_cores
 from kemp_data.io.fs import is_url
 from kemp_data.shards.manifest import MAPS_DIR, SAMPLES_DIR, TRACKS_DIR
 from kemp_data.vectorize.config import VectorizeConfig
@@ -117,10 +116,9 @@ def convert(
             kept = (kept_shards(staging, tasks, changed, map_layout=opts.map_layout) if continue_from is not None
                     else {})
             summary.resumed_shards, summary.changed_inputs = len(kept), changed
-            todo = [t for t in tasks if t.index not in kept]
             job = Job(dataset=dataset, reader=reader, config=config, fmt=fmt, staging=str(staging),
-                      grouped=group is not None, compression=compression, map_layout=opts.map_layout,
-                      write_thread=use_write_thread(fmt, executor, min(workers, len(todo))))
+                      grouped=group is not None, compression=compression, map_layout=opts.map_layout)
+            todo = [t for t in tasks if t.index not in kept]
             try:
                 results = run_tasks(job, todo, workers, executor, address, progress,
                                sum(r.bytes for r in kept.values()), sum(r.scenarios for r in kept.values()))
@@ -146,13 +144,6 @@ def convert(
                 shutil.rmtree(out, ignore_errors=True)
             raise
     return summary
-
-
-def use_write_thread(fmt: str, executor: str, workers: int) -> bool:
-    """Whether each worker writes its Parquet files on a thread of its own: where the local workers leave a core
-    free for each (Parquet's encoding then overlaps the next scenes' conversion: `kemp_data.io.write_thread`).
-    Not for Arrow IPC or NPZ (short writes: no gain), nor for Ray tasks (each is given one CPU)."""
-    return fmt == "parquet" and executor == "local" and 2 * max(workers, 1) <= usable_cores()
 
 
 def run_tasks(job: Job, todo: list[ShardTask], workers: int, executor: str, address: str | None,

@@ -23,7 +23,6 @@ from kemp_data.conversion.staging import done_file, writing
 from kemp_data.io.fs import as_input, input_size, input_version
 from kemp_data.io.memory import keep_freed_memory
 from kemp_data.io.tfrecord import ReadStats
-from kemp_data.io.write_thread import WriteThread
 from kemp_data.shards.manifest import crc32c_file, maps_file
 from kemp_data.shards.tracks import TracksWriter
 from kemp_data.shards.writer import ShardWriter
@@ -136,10 +135,9 @@ def write_shard(job: Job, task: ShardTask, progress: Callable[[str, int, int], N
     skips: list[list[Any]] = []
     with writing(staging / task.name):
         table = job.map_layout == "table"
-        with WriteThread(job.write_thread) as writes, ShardWriter(
-                staging / task.name, job.config, job.fmt, compression=job.compression, map_layout=job.map_layout,
-                maps_path=staging / maps_file(task.name) if table else None, writes=writes,
-        ) as writer, TracksWriter(staging / task.tracks, job.compression, writes) as twriter:
+        with ShardWriter(staging / task.name, job.config, job.fmt, compression=job.compression,
+                         map_layout=job.map_layout, maps_path=staging / maps_file(task.name) if table else None
+                         ) as writer, TracksWriter(staging / task.tracks, job.compression) as twriter:
             for name in task.files:
                 path = as_input(name)
                 version = input_version(path)  # before reading: a change while it is read is noticed later

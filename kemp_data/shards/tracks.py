@@ -23,7 +23,6 @@ import pyarrow.parquet as pq
 
 from kemp_data.io.arrow import from_numpy, to_numpy
 from kemp_data.io.parquet import open_parquet
-from kemp_data.io.write_thread import WriteThread
 from kemp_data.jit import njit
 from kemp_data.scene import Scene
 from kemp_data.shards.manifest import ShardError, read_manifest, verify_file
@@ -213,10 +212,8 @@ class TracksWriter:
     `.arrow` gets an Arrow IPC file (lz4 by default), any other a Parquet file (zstd by default); `compression`
     is a codec name of kemp_data.shards.writer.COMPRESSIONS ("none", or one of the file format's)."""
 
-    def __init__(self, path: Path, compression: str | None = None, writes: WriteThread | None = None) -> None:
-        """`writes`: a `WriteThread` to write the file on (the same bytes)."""
+    def __init__(self, path: Path, compression: str | None = None) -> None:
         self.path = Path(path)
-        self._writes = writes or WriteThread(enabled=False)
         self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self._writer: pq.ParquetWriter | ipc.RecordBatchFileWriter
         if self.path.suffix == ".arrow":
@@ -270,17 +267,15 @@ class TracksWriter:
             pa.ListArray.from_arrays(from_numpy(name_offsets, pa.int32()),
                                      from_numpy([n for x in names for n in x], pa.string())),
         ]
-        self._writes.submit(self._writer.write_table, pa.Table.from_arrays(cols, schema=SCHEMA))
+        self._writer.write_table(pa.Table.from_arrays(cols, schema=SCHEMA))
         self._rows = []
 
     def close(self) -> None:
         self._flush()
-        self._writes.wait()
         self._writer.close()
         os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
-        self._writes.settle()
         try:
             self._writer.close()
         finally:

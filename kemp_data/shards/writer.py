@@ -15,7 +15,6 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from kemp_data.io.arrow import from_numpy
-from kemp_data.io.write_thread import WriteThread
 from kemp_data.shards.manifest import EXTENSION
 from kemp_data.shards.schema import COLUMNS, MAP_LAYOUTS, arrow_schema, columns, maps_schema, shape_of
 from kemp_data.vectorize.config import VectorizeConfig
@@ -157,12 +156,10 @@ def repeated_strings(parts: list[np.ndarray]) -> pa.Array:
 class _TableFile:
     """One Parquet or Arrow IPC file of `schema`, written under a temporary name (`finish` renames it)."""
 
-    def __init__(self, path: Path, schema: pa.Schema, fmt: str, compression: str,
-                 writes: WriteThread | None = None) -> None:
+    def __init__(self, path: Path, schema: pa.Schema, fmt: str, compression: str) -> None:
         self.path = Path(path)
         self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.schema = schema
-        self._writes = writes or WriteThread(enabled=False)
         self._writer: pq.ParquetWriter | None = None
         self._ipc: ipc.RecordBatchFileWriter | None = None
         if fmt == "arrow":
@@ -179,10 +176,7 @@ class _TableFile:
 
     def write(self, batch: pa.RecordBatch, group: int) -> None:
         """`batch` as row groups (record batches) of `group` rows, the last one shorter; an empty batch is one
-        empty group (so that two files' groups can stay aligned). On the write thread, if there is one."""
-        self._writes.submit(self._write, batch, group)
-
-    def _write(self, batch: pa.RecordBatch, group: int) -> None:
+        empty group (so that two files' groups can stay aligned)."""
         if self._writer is not None:
             self._writer.write_batch(batch, row_group_size=max(group, 1))
         elif self._ipc is not None:
@@ -190,13 +184,11 @@ class _TableFile:
                 self._ipc.write_batch(batch.slice(start, group))
 
     def close(self) -> None:
-        self._writes.wait()  # the last write's error, if any, before the file is finished
         for writer in (self._writer, self._ipc):
             if writer is not None:
                 writer.close()
 
     def abort(self) -> None:
-        self._writes.settle()
         for writer in (self._writer, self._ipc):
             if writer is not None:
                 try:
@@ -218,8 +210,7 @@ class ShardWriter:
 
     def __init__(self, path: Path, config: VectorizeConfig, fmt: str = "parquet", *, row_group_size: int = 128,
                  compression: str | None = None, map_layout: str = "samples",
-                 maps_path: Path | None = None, writes: WriteThread | None = None) -> None:
-        """`writes`: a `WriteThread` to write the Parquet or Arrow IPC files on (the same bytes)."""
+                 maps_path: Path | None = None) -> None:
         self.compression = resolve_compression(fmt, compression)
         self.path = Path(path)
         self.fmt = fmt
@@ -251,10 +242,10 @@ class ShardWriter:
         elif map_layout != "samples":
             raise ValueError(f"unknown map layout {map_layout!r} (choose from {', '.join(MAP_LAYOUTS)})")
         if fmt != "npz":
-            self._file = _TableFile(self.path, self.schema, fmt, self.compression, writes)
+            self._file = _TableFile(self.path, self.schema, fmt, self.compression)
             self._tmp = self._file.tmp
             if maps_path is not None and map_layout == "table":
-                self._maps = _TableFile(Path(maps_path), self.maps_schema, fmt, self.compression, writes)
+                self._maps = _TableFile(Path(maps_path), self.maps_schema, fmt, self.compression)
 
     def write(self, batch: dict[str, np.ndarray], segments: dict[str, np.ndarray] | None = None) -> None:
         """Add a scene's samples (and, with the table layout, its map table: `vectorize_scene_table`)."""
