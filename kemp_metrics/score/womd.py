@@ -250,9 +250,9 @@ def _run(
         else:
             shared = _SharedPredictions.save(preds, folder)
             if not isinstance(predictions, PredictionSet):
-                # Only the workers match and evaluate, from the saved files: this process keeps the points
-                # (most of the predictions' memory: 152 MB of 44,100 scenarios' 161) only as a mapping it
-                # never reads, so its memory holds the per-unit values, not the points.
+                # The workers match and evaluate the raw files from the saved files: this process keeps the
+                # points (most of the predictions' memory: 152 MB of 44,100 scenarios' 161) only as a mapping
+                # of them, read here only for the scenarios of shard folders (consumed in this process).
                 preds = dataclasses.replace(preds, trajectories=shared.trajectories())
             scorer, wanted = _Scorer(preds, config, evaluate, chunk_scenarios, shared), shared
         parts = map_ground_truth(ground_truth, scorer, scenario_ids=wanted, pool=pool)
