@@ -179,23 +179,28 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
                 raise PredictionError(f"{file}: read {file_base} rows, its metadata says {pf.metadata.num_rows}")
             base += file_base
 
+    known: tuple[pa.Array, np.ndarray, list[int]] | None = None  # a dictionary, its codes, its empty names
     for file, file_base, out, batch in batches(scalar_columns):
         for name in scalar_columns:
             _null_rows(file, name, batch.column(name), file_base)
         sid_col = batch.column("scenario_id")
         if not pa.types.is_dictionary(sid_col.type):
             sid_col = sid_col.dictionary_encode()
-        local_names = [str(s) for s in sid_col.dictionary.to_pylist()]
+        # The batches of a row group (often of a whole file) share one dictionary of every scenario id: its
+        # names are looked at once, not once per batch (with 44,100 scenarios that was half of the read).
+        if known is None or not sid_col.dictionary.equals(known[0]):
+            local_names = [str(s) for s in sid_col.dictionary.to_pylist()]
+            for s in local_names:
+                if s not in code_of:
+                    code_of[s] = len(names)
+                    names.append(s)
+            known = (sid_col.dictionary, np.array([code_of[s] for s in local_names], dtype=np.int64),
+                     [i for i, s in enumerate(local_names) if not s])
+        _, remap, empty = known
         indices = to_numpy(sid_col.indices).astype(np.int64)
-        empty = [i for i, s in enumerate(local_names) if not s]
         if empty:
             bad = np.flatnonzero(np.isin(indices, empty)) + file_base
             raise PredictionError(f"{file}: empty scenario_id in {listed_rows(bad)}")
-        for s in local_names:
-            if s not in code_of:
-                code_of[s] = len(names)
-                names.append(s)
-        remap = np.array([code_of[s] for s in local_names], dtype=np.int64)
         code[out] = remap[indices]
         track[out] = to_numpy(batch.column("track_id"))
         sc = to_numpy(batch.column("score")).astype(np.float32)

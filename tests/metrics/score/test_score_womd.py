@@ -5,9 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 
+import kemp_metrics.io.womd.predictions as reader
 import kemp_metrics.score.womd as womd
+from kemp_metrics.errors import PredictionError
 from kemp_metrics.io.womd.ground_truth import iter_ground_truth, load_scenario_tracks, resolve_ground_truth
 from kemp_metrics.io.womd.predictions import read_predictions
 from kemp_metrics.score.womd import score_womd
@@ -121,6 +125,33 @@ def test_with_workers_this_process_keeps_the_points_only_as_a_mapping(noisy, syn
     given = read_predictions(p16)
     assert score_womd(given, synthetic_raw, workers=2).to_dict() == base.to_dict()
     assert seen[-1] is given
+
+
+def test_a_dictionary_scenario_id_column_reads_like_a_string_one(noisy, tmp_path, monkeypatch):
+    """Batches that share one dictionary of scenario ids (a file written from a DictionaryArray) have its names
+    looked at once; batches with other dictionaries (another file of the folder, another row group) and a plain
+    string column give the same PredictionSet, and an empty id in a dictionary is still an error."""
+    _, p16, _ = noisy
+    plain = read_predictions(p16)
+    t = pq.read_table(p16)
+    half = t.num_rows // 2
+    folder = tmp_path / "dictionary"
+    folder.mkdir()
+    for i, part in enumerate((t.slice(0, half), t.slice(half))):
+        ids = part.column("scenario_id").combine_chunks().dictionary_encode()
+        part = part.set_column(0, "scenario_id", ids)
+        pq.write_table(part, folder / f"part-{i}.parquet", row_group_size=max(1, part.num_rows // 3))
+    assert pa.types.is_dictionary(pq.read_schema(folder / "part-0.parquet").field("scenario_id").type)
+    monkeypatch.setattr(reader, "BATCH_ROWS", 5)  # several batches per row group
+    got = read_predictions(folder)
+    assert got.scenario_ids == plain.scenario_ids
+    for name in ("unit_scenario", "track_id", "trajectories", "scores", "num_modes"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(plain, name))
+    bad = t.set_column(0, "scenario_id", pa.DictionaryArray.from_arrays(
+        pa.array(np.r_[np.zeros(t.num_rows - 1, np.int32), 1]), pa.array(["a", ""])))
+    pq.write_table(bad, tmp_path / "empty.parquet", row_group_size=7)
+    with pytest.raises(PredictionError, match="empty scenario_id"):
+        read_predictions(tmp_path / "empty.parquet")
 
 
 def test_without_a_mode_column_file_order_orders_the_modes(noisy, synthetic_raw, tmp_path):
