@@ -294,6 +294,7 @@ def _share(worker: int, counter: Any, results: Any, owner: str) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _stop)
+    sys.unraisablehook = _leave_if_stopped
     compiles = [0]
 
     class Count(event.Listener):
@@ -418,6 +419,17 @@ def _stop(signum: int, frame: object) -> None:
         return
     _stopped.append(signum)
     raise SystemExit(0)
+
+
+def _leave_if_stopped(unraisable: Any) -> None:
+    """A kemp-compile process's `sys.unraisablehook`: a stop (`_stop`'s SystemExit) that lands inside a callback
+    from C, numba's LLVM object-cache notification say, cannot unwind through it: Python would print "Exception
+    ignored on calling ctypes callback function ... SystemExit: 0" on the command's stderr and go on compiling.
+    Such a process leaves at once instead (its folder is inside the parent's, which the parent removes; numba
+    writes its cache files under temporary names, so none is left half-written). Anything else: Python's hook."""
+    if _stopped and isinstance(unraisable.exc_value, SystemExit):
+        os._exit(0)
+    sys.__unraisablehook__(unraisable)
 
 
 @contextlib.contextmanager

@@ -485,3 +485,33 @@ finally:
                           timeout=60, check=False)
     assert proc.returncode == 0 and proc.stdout == "True\n", proc.stderr
     assert not list(tmp_path.iterdir())
+
+
+_UNRAISABLE = r"""
+import ctypes, sys
+import kemp_cli._warm as warm
+sys.unraisablehook = warm._leave_if_stopped
+if sys.argv[1] == "stopped":
+    warm._stopped.append(15)
+
+@ctypes.CFUNCTYPE(None)
+def callback():  # what numba's LLVM object-cache notification is: Python called from C
+    raise SystemExit(0)
+
+callback()
+print("went on")
+"""
+
+
+@pytest.mark.parametrize("stopped", [True, False])
+def test_a_stop_inside_a_callback_from_c_ends_a_kemp_compile_process_quietly(stopped: bool) -> None:
+    """A kemp-compile process stopped (SIGTERM: `_stop`'s SystemExit) while Python runs inside a callback from C
+    leaves at once with nothing on stderr, where Python would print 'Exception ignored ...' and go on; any other
+    exception there is Python's to report."""
+    proc = subprocess.run([sys.executable, "-c", _UNRAISABLE, "stopped" if stopped else "not"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    if stopped:
+        assert (proc.returncode, proc.stdout, proc.stderr) == (0, "", "")
+    else:
+        assert proc.returncode == 0 and proc.stdout == "went on\n"
+        assert "Exception ignored" in proc.stderr and "SystemExit" in proc.stderr
