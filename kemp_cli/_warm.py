@@ -422,9 +422,10 @@ def _stop(signum: int, frame: object) -> None:
 
 
 def _leave_if_stopped(unraisable: Any) -> None:
-    """A kemp-compile process's `sys.unraisablehook`: a stop (`_stop`'s SystemExit) that lands inside a callback
-    from C, numba's LLVM object-cache notification say, cannot unwind through it: Python would print "Exception
-    ignored on calling ctypes callback function ... SystemExit: 0" on the command's stderr and go on compiling.
+    """The `sys.unraisablehook` of a kemp-compile process, and of a helper working in its command's folder: a stop
+    (`_stop`'s SystemExit) that lands inside a callback from C, numba's LLVM object-cache notification say,
+    cannot unwind through it: Python would print "Exception ignored on calling ctypes callback function ...
+    SystemExit: 0" (on kemp-compile's stderr) and go on compiling, while the parent waits before it kills.
     Such a process leaves at once instead (its folder is inside the parent's, which the parent removes; numba
     writes its cache files under temporary names, so none is left half-written). Anything else: Python's hook."""
     if _stopped and isinstance(unraisable.exc_value, SystemExit):
@@ -466,6 +467,8 @@ def main(argv: list[str]) -> int:
     ImportError when the signal lands in an extension module's import)."""
     task, *owner = argv  # the folder to work in (the command's), else the system's temporary folder
     signal.signal(signal.SIGTERM, _stop)
+    if owner:  # the command removes the folder: a stop that cannot unwind may leave at once
+        sys.unraisablehook = _leave_if_stopped
     try:
         with _stoppable_folder("kemp-warm-", *owner) as work:
             _compile(task, work)

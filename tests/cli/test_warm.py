@@ -515,3 +515,23 @@ def test_a_stop_inside_a_callback_from_c_ends_a_kemp_compile_process_quietly(sto
     else:
         assert proc.returncode == 0 and proc.stdout == "went on\n"
         assert "Exception ignored" in proc.stderr and "SystemExit" in proc.stderr
+
+
+_HOOK = r"""
+import sys
+import kemp_cli._warm as warm
+warm._compile = lambda task, work: print(sys.unraisablehook is warm._leave_if_stopped)
+warm.main(["preprocess", *sys.argv[1:]])
+"""
+
+
+def test_a_helper_leaves_at_once_on_an_unwindable_stop_only_inside_its_commands_folder(tmp_path: Path) -> None:
+    """Inside the command's folder (which the command removes) the helper takes the same hook as kemp-compile's
+    processes; alone, it must unwind to remove its own folder, so it keeps Python's."""
+    def hooked(*argv: str) -> str:
+        proc = subprocess.run([sys.executable, "-c", _HOOK, *argv], capture_output=True, text=True, timeout=60,
+                              check=True)
+        return proc.stdout.strip()
+
+    assert hooked(str(tmp_path)) == "True"
+    assert hooked() == "False"

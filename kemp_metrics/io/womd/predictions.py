@@ -227,8 +227,8 @@ def read_predictions_parquet(path: str | os.PathLike[str]) -> PredictionSet:
     trajectories = np.zeros((u, k, 1, NUM_POINTS, 2), np.float32)
     for file, file_base, out, batch in batches(["x", "y"]):
         trajectories[plan.dest_unit[out], plan.dest_slot[out], 0] = _batch_xy(file, batch, file_base)
-    # Arrow's allocator (mimalloc) keeps what the batches freed: ~200 MB after 44,100 scenarios' file, which
-    # nothing in scoring reuses (docs/benchmarks.md, "Memory of the main process").
+    # Arrow's allocator (mimalloc) keeps what the batches freed, which nothing in scoring reuses: give it back
+    # (docs/benchmarks.md, "Memory of the main process").
     pa.default_memory_pool().release_unused()
     return plan.build(str(path), unit_scores, trajectories)
 
